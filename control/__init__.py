@@ -1,0 +1,1 @@
+"""seeker: control layer."""

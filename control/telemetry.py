@@ -1,0 +1,86 @@
+"""What the 1 kHz loop tells the outside world, without ever waiting for it.
+
+The controller calls a :class:`TelemetrySink` from inside its cycle. Every method must return
+immediately (enqueue and go: never block, never raise); an implementation that cannot keep up
+drops and counts. ``tools.recorder.McapRecorder`` writes MCAP; :class:`NullSink` discards.
+
+All timestamps are integer nanoseconds on the *bus clock*: the controller's SYNC count times
+the period (``cycle * period_ns``), which is also the simulator's clock, so logs of the
+controller and the simulator line up exactly.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Protocol
+
+
+class LogLevel(Enum):
+    """Severity of an event (values match foxglove.Log's level enum)."""
+
+    DEBUG = 1
+    INFO = 2
+    WARNING = 3
+    ERROR = 4
+    FATAL = 5
+
+
+class TelemetrySink(Protocol):
+    """Receiver of the controller's telemetry. Methods are called from the cycle: O(1), no I/O."""
+
+    def can_frame(self, ts_ns: int, arbitration_id: int, data: bytes, is_rx: bool) -> None:
+        """One raw CAN frame the controller sent (is_rx False) or received (is_rx True)."""
+
+    def cycle(
+        self,
+        ts_ns: int,
+        q_rad: tuple[float, float],
+        dq_rad_s: tuple[float, float],
+        tau_cmd_nm: tuple[float, float],
+        tau_meas_nm: tuple[float, float],
+        x_ref_m: tuple[float, float],
+        x_act_m: tuple[float, float],
+        v_ref_mps: tuple[float, float],
+        v_act_mps: tuple[float, float],
+        s_ref_m: float,
+        phase: str,
+    ) -> None:
+        """The state of one control cycle (joint and task space, reference and actual)."""
+
+    def segments(self, ts_ns: int, phase: str, segments: list[dict[str, float]]) -> None:
+        """Planner segments now in force (search at start, return at the hand-over)."""
+
+    def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
+        """A rising or falling edge of the proximity sensor."""
+
+    def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
+        """A bring-up step, a state change, a fault or a stop, in one human-readable line."""
+
+    def summary(self, ts_ns: int, result: dict[str, object]) -> None:
+        """The trial summary (the same fields as ``seeker trial --json``)."""
+
+
+class NullSink:
+    """A sink that discards everything (the default)."""
+
+    def can_frame(self, ts_ns: int, arbitration_id: int, data: bytes, is_rx: bool) -> None:
+        return None
+
+    def cycle(self, ts_ns: int, q_rad: tuple[float, float], dq_rad_s: tuple[float, float],
+              tau_cmd_nm: tuple[float, float], tau_meas_nm: tuple[float, float],
+              x_ref_m: tuple[float, float], x_act_m: tuple[float, float],
+              v_ref_mps: tuple[float, float], v_act_mps: tuple[float, float],
+              s_ref_m: float, phase: str) -> None:
+        return None
+
+    def segments(self, ts_ns: int, phase: str, segments: list[dict[str, float]]) -> None:
+        return None
+
+    def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
+        return None
+
+    def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
+        return None
+
+    def summary(self, ts_ns: int, result: dict[str, object]) -> None:
+        return None
