@@ -66,11 +66,20 @@ class NullSink:
     def can_frame(self, ts_ns: int, arbitration_id: int, data: bytes, is_rx: bool) -> None:
         return None
 
-    def cycle(self, ts_ns: int, q_rad: tuple[float, float], dq_rad_s: tuple[float, float],
-              tau_cmd_nm: tuple[float, float], tau_meas_nm: tuple[float, float],
-              x_ref_m: tuple[float, float], x_act_m: tuple[float, float],
-              v_ref_mps: tuple[float, float], v_act_mps: tuple[float, float],
-              s_ref_m: float, phase: str) -> None:
+    def cycle(
+        self,
+        ts_ns: int,
+        q_rad: tuple[float, float],
+        dq_rad_s: tuple[float, float],
+        tau_cmd_nm: tuple[float, float],
+        tau_meas_nm: tuple[float, float],
+        x_ref_m: tuple[float, float],
+        x_act_m: tuple[float, float],
+        v_ref_mps: tuple[float, float],
+        v_act_mps: tuple[float, float],
+        s_ref_m: float,
+        phase: str,
+    ) -> None:
         return None
 
     def segments(self, ts_ns: int, phase: str, segments: list[dict[str, float]]) -> None:

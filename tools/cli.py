@@ -18,6 +18,13 @@ from collections.abc import Sequence
 #: subcommand -> module; the order is the order of ``seeker --help``.
 COMMANDS: dict[str, str] = {
     "plan": "tools.cmd_plan",
+    "sim": "tools.cmd_sim",
+    "bus": "tools.cmd_bus",
+    "dump": "tools.cmd_dump",
+    "probe": "tools.cmd_probe",
+    "trial": "tools.cmd_trial",
+    "campaign": "tools.cmd_campaign",
+    "report": "tools.cmd_report",
 }
 
 EXIT_OK = 0
@@ -29,7 +36,10 @@ EXIT_INTERRUPTED = 130
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="seeker",
-        description="Optimal linear search on a two-link arm over CANopen (planner, controller, simulator).",
+        description=(
+            "Optimal linear search on a two-link arm over CANopen "
+            "(planner, controller, simulator)."
+        ),
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True

@@ -1,0 +1,129 @@
+"""Controller benchmark: compute time per cycle, realtime lateness, lockstep speed.
+
+Runs trials against one simulator subprocess over the socketcand bus (the embedded setup):
+
+- realtime: trials back to back until at least ``--realtime-s`` seconds of cycles (default
+  10 s) have run; reports lateness p50/p99/p99.9/max and missed cycles over all cycles;
+- lockstep: the same trials, simulated seconds per wall second;
+- compute time per cycle (median, p99) in both pacings.
+
+Usage: ``.venv/bin/python benchmarks/bench_control.py [--realtime-s 10] [--json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from control.loop import Pacing
+from drivers.config import SeekerConfig
+from tools.trial_runner import TrialRequest, embedded_simulator, run_trial
+
+POLICIES = ("optimal", "bang-bang", "certainty-equivalence")
+COINS_M = (0.1, 0.25, 0.45)
+
+
+def _machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{cpu}, {os.cpu_count()} CPUs, Python {platform.python_version()}, {platform.system()}"
+
+
+def bench(realtime_s: float) -> dict[str, object]:
+    cfg = SeekerConfig()
+    out: dict[str, object] = {
+        "machine": _machine(),
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    }
+    with embedded_simulator(cfg) as spec:
+        for pace in (Pacing.LOCKSTEP, Pacing.REALTIME):
+            compute: list[np.ndarray] = []
+            late: list[np.ndarray] = []
+            misses = 0
+            cycles = 0
+            wall = 0.0
+            trials = 0
+            errors: list[float] = []
+            while True:
+                for policy in POLICIES:
+                    for coin in COINS_M:
+                        r = run_trial(TrialRequest(policy, coin, pace, cfg, bus=spec))
+                        o = r.outcome
+                        assert o is not None
+                        compute.append(o.compute_ns)
+                        late.append(o.lateness_ns)
+                        misses += r.deadline_misses
+                        cycles += o.cycles
+                        wall += o.wall_s
+                        trials += 1
+                        if r.final_error_m is not None:
+                            errors.append(r.final_error_m)
+                if pace is Pacing.LOCKSTEP or cycles * cfg.control.period_ns / 1e9 >= realtime_s:
+                    break
+            c = np.concatenate(compute) / 1e3
+            lat = np.concatenate(late) / 1e3
+            entry: dict[str, float | int] = {
+                "trials": trials,
+                "cycles": cycles,
+                "simulated_s": cycles * cfg.control.period_ns / 1e9,
+                "wall_s": wall,
+                "compute_median_us": float(np.median(c)),
+                "compute_p99_us": float(np.percentile(c, 99)),
+                "max_final_error_mm": 1000 * max(errors) if errors else float("nan"),
+            }
+            if pace is Pacing.REALTIME:
+                entry.update(
+                    {
+                        "lateness_p50_us": float(np.median(lat)),
+                        "lateness_p99_us": float(np.percentile(lat, 99)),
+                        "lateness_p999_us": float(np.percentile(lat, 99.9)),
+                        "lateness_max_us": float(np.max(lat)),
+                        "missed_cycles": misses,
+                    }
+                )
+            else:
+                entry["simulated_s_per_wall_s"] = entry["simulated_s"] / wall if wall else 0.0
+            out[pace.value] = entry
+    return out
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--realtime-s", type=float, default=10.0, help="realtime cycles to run [s]")
+    p.add_argument("--json", action="store_true", help="print JSON only")
+    args = p.parse_args()
+    res = bench(args.realtime_s)
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return 0
+    print(f"machine: {res['machine']}  date: {res['date']}")
+    for pace in ("lockstep", "realtime"):
+        e = res[pace]
+        assert isinstance(e, dict)
+        print(
+            pace
+            + ": "
+            + ", ".join(
+                f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in e.items()
+            )
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

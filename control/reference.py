@@ -1,0 +1,168 @@
+"""The task-space reference of a trial: the planner's search, then the Ruckig return.
+
+The planner works along the path (arc length s [m], speed ṡ [m/s], acceleration s̈ [m/s²]);
+the controller needs the tool's task-space reference. With the path's position p(s), unit
+tangent t(s) and curvature κ(s) with unit normal n(s)::
+
+    x_ref = p(s),   v_ref = t·ṡ,   a_ref = t·s̈ + κ·n·ṡ²
+
+:class:`ReferenceStreamer` runs the phases (:class:`Phase`): SEARCH samples the search
+profile; on the sensor's rising edge (:meth:`ReferenceStreamer.detect`) it estimates the coin
+at the detection point plus ``detect_offset_m`` along the path and hands over to the planner's
+jerk-limited :class:`planner.returns.ReturnStreamer`, starting from the current reference
+state (s, ṡ, s̈); RETURN streams it; HOLD keeps the final point. Every per-cycle method
+writes into preallocated arrays and never raises.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Protocol
+
+import numpy as np
+
+from planner.paths import Path
+from planner.profiles import Profile
+
+
+class Phase(Enum):
+    """Phases of the reference."""
+
+    SEARCH = "search"  #: following the search profile
+    RETURN = "return"  #: jerk-limited return to the estimated coin
+    BRAKE = "brake"  #: a controlled stop: jerk-limited braking to rest where it can
+    HOLD = "hold"  #: at rest at the end of the return, the search profile or a brake
+
+
+class ReturnStream(Protocol):
+    """The planner's streamed return (planner.returns.ReturnStreamer)."""
+
+    def start(self, s_m: float, v_mps: float, a_mps2: float, target_m: float) -> None: ...
+
+    def step(self, out: np.ndarray) -> bool:
+        """Advance one period; write (s, v, a) into out[0:3]; True once at rest at the target."""
+        ...
+
+
+class ReferenceStreamer:
+    """Streams search and return into task space, one control period at a time.
+
+    Args:
+        profile: the search profile (positions from the path start).
+        path: the planner's path (arc length from its start; the search starts at s = 0).
+        returner: the planner's ReturnStreamer, configured with the return limits and the
+            control period.
+        period_s: control period [s].
+        detect_offset_m: coin estimate = detection point + this offset along the path [m].
+
+    After every :meth:`step`: ``x_m``, ``v_mps``, ``a_mps2`` (task space, arrays of 2) and
+    ``sva`` (path coordinate s [m], ṡ [m/s], s̈ [m/s²]).
+    """
+
+    def __init__(
+        self,
+        profile: Profile,
+        path: Path,
+        returner: ReturnStream,
+        period_s: float,
+        detect_offset_m: float,
+    ) -> None:
+        self.profile = profile
+        self.path = path
+        self.returner = returner
+        self.period_s = float(period_s)
+        self.detect_offset_m = float(detect_offset_m)
+        self.phase = Phase.SEARCH
+        self.sva = np.zeros(3)
+        self.x_m = np.zeros(2)
+        self.v_mps = np.zeros(2)
+        self.a_mps2 = np.zeros(2)
+        self._p = np.zeros(2)
+        self._t = np.zeros(2)
+        self._k = np.zeros(2)
+        self._search_end_s = profile.end_time_s
+        #: set by detect(): the coin estimate [m] along the path and the state handed over
+        self.coin_estimate_m = float("nan")
+        self.handover_sva = (0.0, 0.0, 0.0)
+        self.returned = False
+        self.search_finished = False
+        self._t_s = 0.0
+
+    @property
+    def t_s(self) -> float:
+        """Time [s] since the start of the search of the last :meth:`step`."""
+        return self._t_s
+
+    def start_state(self) -> tuple[float, float]:
+        """Task-space start point (x, y) [m] of the search (s = 0)."""
+        self.path.eval(float(self.profile.segments[0].s_start_m), self._p, self._t, self._k)
+        return float(self._p[0]), float(self._p[1])
+
+    def step(self, t_s: float) -> Phase:
+        """Reference at time t_s [s] since the search started (SEARCH) or one more period
+        (RETURN); writes the arrays and returns the phase."""
+        self._t_s = t_s
+        sva = self.sva
+        if self.phase is Phase.SEARCH:
+            self.profile.sample(t_s, sva)
+            if t_s >= self._search_end_s:
+                self.search_finished = True
+                self.phase = Phase.HOLD
+        elif self.phase is Phase.RETURN or self.phase is Phase.BRAKE:
+            if self.returner.step(sva):
+                self.returned = self.phase is Phase.RETURN
+                self.phase = Phase.HOLD
+        else:
+            sva[1] = 0.0
+            sva[2] = 0.0
+        self._to_task_space()
+        return self.phase
+
+    def detect(self, s_detect_m: float) -> bool:
+        """The sensor's rising edge: the tool was at path coordinate s_detect_m [m].
+
+        Hands over to the return from the current reference state; returns False (and does
+        nothing) unless the phase is SEARCH. Call after :meth:`step` of the cycle.
+        """
+        if self.phase is not Phase.SEARCH:
+            return False
+        sva = self.sva
+        target = s_detect_m + self.detect_offset_m
+        self.coin_estimate_m = target
+        self.handover_sva = (float(sva[0]), float(sva[1]), float(sva[2]))
+        self.returner.start(float(sva[0]), float(sva[1]), float(sva[2]), target)
+        self.phase = Phase.RETURN
+        return True
+
+    def brake(self, accel_mps2: float, jerk_mps3: float) -> None:
+        """Controlled stop: from the current reference state to rest at the nearest point the
+        bounds allow (v²/2A plus the jerk ramp ahead), jerk-limited. Outside the cycle's
+        normal path; called once when a stop is requested."""
+        s, v, a = float(self.sva[0]), float(self.sva[1]), float(self.sva[2])
+        ahead = v * abs(v) / (2.0 * accel_mps2) + v * accel_mps2 / jerk_mps3
+        self.returner.start(s, v, a, s + ahead)
+        self.search_finished = False
+        self.phase = Phase.BRAKE
+
+    def _to_task_space(self) -> None:
+        p, t, k = self._p, self._t, self._k
+        sd = float(self.sva[1])
+        sdd = float(self.sva[2])
+        self.path.eval(float(self.sva[0]), p, t, k)
+        tx = float(t[0])
+        ty = float(t[1])
+        self.x_m[0] = p[0]
+        self.x_m[1] = p[1]
+        self.v_mps[0] = tx * sd
+        self.v_mps[1] = ty * sd
+        sd2 = sd * sd
+        self.a_mps2[0] = tx * sdd + float(k[0]) * sd2
+        self.a_mps2[1] = ty * sdd + float(k[1]) * sd2
+
+    def path_coordinate(self, x_m: float, y_m: float) -> float:
+        """First-order projection [m] of a tool position near the reference onto the path:
+        s_ref + t·(x − x_ref) (exact for a straight line)."""
+        p, t = self._p, self._t
+        self.path.eval(float(self.sva[0]), p, t, self._k)
+        s = float(self.sva[0])
+        return s + float(t[0]) * (x_m - float(p[0])) + float(t[1]) * (y_m - float(p[1]))

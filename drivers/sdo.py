@@ -1,0 +1,129 @@
+"""SDO: the shipped EDS files, a canopen network on any python-can bus, SDO frame decoding.
+
+Transfers themselves go through the ``canopen`` package (``canopen.Network(bus)`` +
+``network.connect()`` attaches its notifier to a bus seeker opened; ``node.sdo[...]`` reads
+and writes). This module adds what seeker needs around it: where the EDS files are, and
+a decoder of single SDO frames for ``seeker dump`` and logs (CiA 301 §7.2.4.3).
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from enum import Enum
+from pathlib import Path
+
+import can
+import canopen
+
+from drivers.errors import ConfigError, FrameError
+
+_DATA_DIR = Path(__file__).resolve().parent / "data"
+_HEADER = struct.Struct("<BHB")
+
+#: the simulated devices' EDS files by device name
+EDS_DEVICES = ("shoulder", "elbow", "sensor", "simctl")
+
+
+def eds_path(device: str) -> Path:
+    """The packaged EDS of ``device`` (shoulder, elbow, sensor, simctl)."""
+    if device not in EDS_DEVICES:
+        raise ConfigError("eds device", device, f"one of {', '.join(EDS_DEVICES)}")
+    return _DATA_DIR / f"seeker_{device}.eds"
+
+
+def network_on(bus: can.BusABC) -> canopen.Network:
+    """A connected ``canopen.Network`` using an already opened bus (its notifier thread
+    dispatches SDO responses, EMCY and heartbeats; for bring-up, not for the 1 kHz loop)."""
+    network = canopen.Network(bus)
+    network.connect()
+    return network
+
+
+class SdoKind(Enum):
+    """What an SDO frame is (client request or server response)."""
+
+    READ_REQUEST = "read"  # initiate upload request
+    READ_RESPONSE = "read response"  # initiate upload response
+    WRITE_REQUEST = "write"  # initiate download request
+    WRITE_RESPONSE = "write ok"  # initiate download response
+    SEGMENT = "segment"  # segmented transfer, either direction
+    BLOCK = "block"  # block transfer, either direction
+    ABORT = "abort"
+
+
+#: CiA 301 abort codes seeker's devices use
+ABORT_CODES: dict[int, str] = {
+    0x05030000: "toggle bit not alternated",
+    0x05040000: "SDO protocol timed out",
+    0x05040001: "command specifier not valid",
+    0x06010000: "unsupported access to an object",
+    0x06010001: "attempt to read a write-only object",
+    0x06010002: "attempt to write a read-only object",
+    0x06020000: "object does not exist",
+    0x06040041: "object cannot be mapped to the PDO",
+    0x06040042: "mapped objects exceed the PDO length",
+    0x06060000: "access failed due to a hardware error",
+    0x06070010: "data type does not match, length of service parameter does not match",
+    0x06090011: "sub-index does not exist",
+    0x06090030: "value range of parameter exceeded",
+    0x06090031: "value of parameter written too high",
+    0x06090032: "value of parameter written too low",
+    0x08000000: "general error",
+    0x08000020: "data cannot be transferred or stored",
+    0x08000022: "data cannot be transferred because of the device state",
+}
+
+
+@dataclass(frozen=True)
+class SdoFrame:
+    """One decoded SDO frame. data: the expedited payload (sized), else b""."""
+
+    kind: SdoKind
+    index: int
+    subindex: int
+    data: bytes
+    abort_code: int = 0
+
+    def describe(self) -> str:
+        """E.g. ``write 0x6060:00 = 0A`` or ``abort 0x6060:00 0x06090030 (value range ...)``."""
+        where = f"0x{self.index:04X}:{self.subindex:02X}"
+        if self.kind is SdoKind.ABORT:
+            text = ABORT_CODES.get(self.abort_code, "unknown abort code")
+            return f"abort {where} 0x{self.abort_code:08X} ({text})"
+        if self.kind in (SdoKind.SEGMENT, SdoKind.BLOCK):
+            return self.kind.value
+        if self.data:
+            value = int.from_bytes(self.data, "little")
+            return f"{self.kind.value} {where} = {self.data.hex().upper()} ({value})"
+        return f"{self.kind.value} {where}"
+
+
+def decode_sdo(data: bytes | bytearray, from_server: bool) -> SdoFrame:
+    """Decode SDO frame data (0x580+n from the server, 0x600+n to it); FrameError unless
+    it is 8 bytes."""
+    if len(data) != 8:
+        raise FrameError(f"SDO frame has {len(data)} data bytes, expected 8")
+    cmd, index, sub = _HEADER.unpack_from(bytes(data))
+    cs = cmd >> 5
+    payload = bytes(data[4:8])
+    if cs == 4:
+        return SdoFrame(SdoKind.ABORT, index, sub, b"", int.from_bytes(payload, "little"))
+    if cs in (5, 6):
+        return SdoFrame(SdoKind.BLOCK, index, sub, b"")
+    expedited = bool(cmd & 0x02)
+    sized = bool(cmd & 0x01)
+    size = 4 - ((cmd >> 2) & 0x3) if sized else 4
+    value = payload[:size] if expedited else b""
+    if from_server:
+        kinds = {2: SdoKind.READ_RESPONSE, 3: SdoKind.WRITE_RESPONSE}
+        if cs == 3:
+            value = b""
+    else:
+        kinds = {1: SdoKind.WRITE_REQUEST, 2: SdoKind.READ_REQUEST}
+        if cs == 2:
+            value = b""
+    kind = kinds.get(cs)
+    if kind is None:
+        return SdoFrame(SdoKind.SEGMENT, 0, 0, b"")
+    return SdoFrame(kind, index, sub, value)

@@ -1,0 +1,454 @@
+"""The digital twin: one arm, two CiA 402 drives, the inductive sensor, the sim-control node.
+
+:class:`Simulator` is fed CAN frames through :meth:`Simulator.handle` (called synchronously by
+the bus server's dispatch thread, or by a receive thread on a foreign bus) and sends through
+the python-can bus given to :meth:`Simulator.connect`.
+
+Time: the physics advances exactly one period (``control.period_ns``) per SYNC received.
+At SYNC k (bus time t_k = k x period): the sensor releases its edges up to t_k; each drive
+samples its feedback at t_k and sends its TPDOs; each drive latches the target torque
+received before this SYNC as the demand for [t_k, t_k+1]; the arm integrates that period
+(the sensor is evaluated at every substep). So torques sent after feedback k are applied at
+SYNC k+1, as real CST drives do, and the same frame sequence gives bit-identical TPDOs: the
+wall clock is read only for heartbeats and the communication-loss watchdog, never for the
+physics.
+
+:func:`run_embedded` serves the socketcand bus with the simulator attached in-process (the
+default of ``seeker sim``); :meth:`Simulator.attach` joins another bus (e.g. ``socketcan`` on
+``vcan0``) with a receive thread.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from types import TracebackType
+
+import can
+import canopen
+
+from drivers.config import SeekerConfig, validate
+from drivers.errors import BusError, FrameError, TrialError
+from drivers.nmt import HEARTBEAT_BASE, NMT_COB_ID, decode_nmt
+from drivers.robot import Robot, load_robot
+from sim.arm import ArmSim
+from sim.bus_server import BusServer
+from sim.drive import DriveFault, SimDrive
+from sim.node import SimNode, load_od
+from sim.sensor import InductiveSensor
+from sim.sim_control import SimControlNode, TrueState
+
+log = logging.getLogger(__name__)
+
+_DATA = Path(__file__).resolve().parents[1] / "drivers" / "data"
+_SDO_RX = 0x600
+#: wall-clock housekeeping period (heartbeats when idle, communication-loss watchdog) [s]
+TICK_S = 0.01
+
+#: set_faults(drop_rate, delay_s, silence_ms) of the bus model
+BusFaultsFn = Callable[[float, float, float], None]
+
+
+def eds_path(device: str) -> str:
+    """The packaged EDS of a simulated device ("shoulder", "elbow", "sensor", "simctl")."""
+    return str(_DATA / f"seeker_{device}.eds")
+
+
+class Simulator:
+    """The simulated arm and its CANopen nodes (see the module docstring)."""
+
+    def __init__(
+        self,
+        cfg: SeekerConfig,
+        *,
+        seed: int = 0,
+        mass_scale: float = 1.0,
+        friction_scale: float = 1.0,
+        bus_faults: BusFaultsFn | None = None,
+        wall_clock_ns: Callable[[], int] = time.monotonic_ns,
+    ) -> None:
+        self.cfg = validate(cfg)
+        self.seed = seed
+        self.period_ns = cfg.control.period_ns
+        self._period_s = self.period_ns * 1e-9
+        self._sync_id = cfg.control.sync_cob_id
+        self._wall = wall_clock_ns
+        self._bus_faults = bus_faults
+        self._drop_rate = 0.0
+        self._delay_s = 0.0
+        self.mass_scale = mass_scale
+        self.friction_scale = friction_scale
+        self.robot: Robot = load_robot(cfg, mass_scale=mass_scale, friction_scale=friction_scale)
+        self.arm = ArmSim(
+            self.robot,
+            substeps=cfg.sim_control.physics_substeps,
+            current_lag_s=(cfg.drives[0].current_loop_tau_s, cfg.drives[1].current_loop_tau_s),
+        )
+        self.network = canopen.Network()
+        self._bus: can.BusABC | None = None
+        self._lock = threading.RLock()
+        send = self._send
+
+        def drive(i: int) -> SimDrive:
+            d = cfg.drives[i]
+            return SimDrive(
+                d,
+                load_od(eds_path(d.name), d.node_id),
+                self.network,
+                send,
+                period_ns=self.period_ns,
+                joint_limits_rad=cfg.arm.joint_limits_rad[i],
+                wall_clock_ns=wall_clock_ns,
+            )
+
+        self.drives: tuple[SimDrive, SimDrive] = (drive(0), drive(1))
+        self.sensor = InductiveSensor(
+            cfg.sensor,
+            self.robot,
+            load_od(eds_path("sensor"), cfg.sensor.node_id),
+            self.network,
+            send,
+            seed=seed,
+            noise_m=cfg.sim_control.sensor_noise_m,
+        )
+        nodes: list[SimNode] = [*self.drives, self.sensor]
+        self.simctl: SimControlNode | None = None
+        if cfg.sim_control.node_id:
+            self.simctl = SimControlNode(
+                cfg.sim_control,
+                load_od(eds_path("simctl"), cfg.sim_control.node_id),
+                self.network,
+                send,
+                self,
+            )
+            nodes.append(self.simctl)
+        self.nodes: tuple[SimNode, ...] = tuple(nodes)
+        self._by_id = {n.node_id: n for n in self.nodes}
+        self.sync_count = 0
+        self.time_ns = 0
+        #: frames that were not valid CANopen for us (bad NMT, wrong-length RPDO...)
+        self.bad_frames = 0
+        self._ticker: threading.Thread | None = None
+        self._rx: threading.Thread | None = None
+        self._running = False
+        self.reset_arm(self._home_q())
+
+    def _home_q(self) -> tuple[float, float]:
+        """Rest pose at power-on: the tool over the start of the configured path."""
+        try:
+            return self.robot.ik(*self.cfg.path.start_m, self.cfg.arm.elbow_sign)
+        except TrialError:  # an unreachable start is the trial's problem, not the simulator's
+            return (0.0, 0.5 * math.pi)
+
+    # ------------------------------------------------------------------ bus
+
+    def connect(self, bus: can.BusABC) -> None:
+        """Send through ``bus`` and power the nodes on (boot-up messages)."""
+        with self._lock:
+            self._bus = bus
+            self.network.bus = bus
+            wall = self._wall()
+            for node in self.nodes:
+                node.boot(self.time_ns, wall)
+            q = self.arm.q_rad
+            for i, d in enumerate(self.drives):
+                d.resync(float(q[i]))
+
+    def _send(self, cob_id: int, data: bytes) -> None:
+        bus = self._bus
+        if bus is None:
+            return
+        try:
+            bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+        except can.CanError as exc:
+            log.warning("simulator: send 0x%03X failed: %s", cob_id, exc)
+
+    def handle(self, msg: can.Message) -> None:
+        """Process one received frame (any thread; serialised internally)."""
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            return
+        cob = msg.arbitration_id
+        data = msg.data
+        with self._lock:
+            if cob == self._sync_id:
+                self._on_sync()
+            elif cob == NMT_COB_ID:
+                self._on_nmt(data)
+            elif _SDO_RX < cob <= _SDO_RX + 0x7F:
+                node = self._by_id.get(cob - _SDO_RX)
+                if node is not None and node.sdo_available:
+                    self.network.notify(cob, data, msg.timestamp)
+            elif HEARTBEAT_BASE < cob <= HEARTBEAT_BASE + 0x7F:
+                sender = cob - HEARTBEAT_BASE
+                if sender not in self._by_id:  # the master's (or another node's)
+                    wall = self._wall()
+                    for d in self.drives:
+                        d.note_heartbeat(sender, wall)
+            else:
+                for d in self.drives:
+                    if d.on_rpdo(cob, data):
+                        break
+
+    def _on_nmt(self, data: bytes | bytearray) -> None:
+        try:
+            command, target = decode_nmt(data)
+        except FrameError:
+            self.bad_frames += 1
+            return
+        wall = self._wall()
+        for node in self.nodes:
+            if target in (0, node.node_id):
+                node.on_nmt(command, self.time_ns, wall)
+
+    def _on_sync(self) -> None:
+        wall = self._wall()
+        self.sync_count += 1
+        t_ns = self.time_ns
+        self.sensor.release_edges(t_ns)
+        arm = self.arm
+        q = arm.q_rad
+        tau = arm.tau_applied_nm
+        d1, d2 = self.drives
+        for i, d in enumerate(self.drives):
+            d.note_life_sign(wall)
+            d.sample(float(q[i]), float(tau[i]))
+            d.transmit()
+        demand = (d1.latch_demand(), d2.latch_demand())
+        self.sensor.begin_period(t_ns)
+        arm.step(demand, self._period_s, self.sensor.observe)
+        self.time_ns = t_ns + self.period_ns
+        q = arm.q_rad
+        dq = arm.dq_rad_s
+        for i, d in enumerate(self.drives):
+            d.check_motion(float(q[i]), float(dq[i]))
+        for node in self.nodes:
+            node.poll_heartbeat(self.time_ns, wall)
+
+    def tick(self) -> None:
+        """Wall-clock housekeeping: heartbeats while idle, drive cycles, comm-loss watchdog."""
+        with self._lock:
+            wall = self._wall()
+            for d in self.drives:
+                d.tick()
+                d.check_comm(wall)
+            for node in self.nodes:
+                node.poll_heartbeat(self.time_ns, wall)
+
+    # ------------------------------------------------------------------ threads
+
+    def start_ticker(self) -> None:
+        """Run :meth:`tick` every TICK_S in a daemon thread."""
+        if self._ticker is not None:
+            return
+        self._running = True
+        self._ticker = threading.Thread(target=self._tick_loop, name="sim-ticker", daemon=True)
+        self._ticker.start()
+
+    def _tick_loop(self) -> None:
+        while self._running:
+            time.sleep(TICK_S)
+            try:
+                self.tick()
+            except Exception:  # keep the watchdog alive whatever one tick did
+                log.exception("simulator tick failed")
+
+    def attach(self, bus: can.BusABC) -> None:
+        """Join a foreign bus: connect, then receive in a thread and tick on the wall clock."""
+        self.connect(bus)
+        self._running = True
+        self._rx = threading.Thread(target=self._rx_loop, args=(bus,), name="sim-rx", daemon=True)
+        self._rx.start()
+        self.start_ticker()
+
+    def _rx_loop(self, bus: can.BusABC) -> None:
+        while self._running:
+            try:
+                msg = bus.recv(0.05)
+            except can.CanError as exc:
+                log.error("simulator: bus receive failed: %s", exc)
+                self._running = False
+                return
+            if msg is not None:
+                self.handle(msg)
+
+    def stop(self) -> None:
+        """Stop the threads this simulator started (the bus stays open)."""
+        self._running = False
+        for t in (self._rx, self._ticker):
+            if t is not None and t is not threading.current_thread():
+                t.join(timeout=2.0)
+        self._rx = self._ticker = None
+
+    # ------------------------------------------------------------------ the world (sim control)
+
+    def place_coin(self, coin_m: tuple[float, float] | None) -> None:
+        with self._lock:
+            self.sensor.place_coin(coin_m)
+
+    def reset_arm(self, q_rad: tuple[float, float]) -> None:
+        with self._lock:
+            self.arm.reset(q_rad)
+            for i, d in enumerate(self.drives):
+                d.resync(float(q_rad[i]))
+            self.sensor.forget_history()
+
+    def trip_drive(self, node_id: int) -> bool:
+        with self._lock:
+            for d in self.drives:
+                if d.node_id == node_id:
+                    d.trip(DriveFault.COMMANDED)
+                    return True
+            return False
+
+    def set_sensor_miss(self, miss: bool) -> None:
+        with self._lock:
+            self.sensor.miss = miss
+
+    def false_trigger(self) -> None:
+        with self._lock:
+            self.sensor.false_trigger(self.time_ns)
+
+    def silence_node(self, node_id: int) -> bool:
+        with self._lock:
+            if node_id == 0:
+                for n in self.nodes:
+                    n.silent = False
+                return True
+            node = self._by_id.get(node_id)
+            if node is None or node is self.simctl:
+                return False
+            node.silent = True
+            return True
+
+    def reboot_node(self, node_id: int) -> bool:
+        with self._lock:
+            node = self._by_id.get(node_id)
+            if node is None:
+                return False
+            node.boot(self.time_ns, self._wall())
+            if isinstance(node, SimDrive):
+                node.resync(float(self.arm.q_rad[self.drives.index(node)]))
+            return True
+
+    def set_bus_faults(
+        self, *, drop_rate: float | None, silence_ms: float | None, delay_s: float | None
+    ) -> bool:
+        with self._lock:
+            if self._bus_faults is None:
+                return False
+            if drop_rate is not None:
+                self._drop_rate = drop_rate
+            if delay_s is not None:
+                self._delay_s = delay_s
+            try:
+                self._bus_faults(self._drop_rate, self._delay_s, silence_ms or 0.0)
+            except BusError:
+                return False
+            return True
+
+    def set_model(self, mass_scale: float, friction_scale: float) -> None:
+        with self._lock:
+            self.robot = load_robot(self.cfg, mass_scale=mass_scale, friction_scale=friction_scale)
+            self.mass_scale, self.friction_scale = mass_scale, friction_scale
+            self.arm.set_robot(self.robot)
+            self.sensor.robot = self.robot
+
+    def set_sensor_noise(self, noise_m: float) -> None:
+        self.sensor.noise_m = noise_m
+
+    def model(self) -> tuple[float, float, float]:
+        """(mass scale, friction scale, sensor noise [m]) in effect."""
+        return self.mass_scale, self.friction_scale, self.sensor.noise_m
+
+    def coin(self) -> tuple[float, float] | None:
+        return self.sensor.coin_m
+
+    def true_state(self) -> TrueState:
+        with self._lock:
+            q = self.arm.q_rad
+            dq = self.arm.dq_rad_s
+            x, y = self.robot.tool_position(q)
+            d = self.sensor.distance_at((float(q[0]), float(q[1])))
+            return TrueState(
+                q_rad=(float(q[0]), float(q[1])),
+                dq_rad_s=(float(dq[0]), float(dq[1])),
+                tool_m=(x, y),
+                coin_distance_m=d if math.isfinite(d) else -1.0,
+                time_ns=self.time_ns,
+                sensor_on=self.sensor.output,
+                sync_count=self.sync_count,
+                sensor_edges=len(self.sensor.edges),
+            )
+
+
+class EmbeddedSimulator:
+    """A bus server with the simulator attached in-process (``seeker sim``'s default)."""
+
+    def __init__(self, server: BusServer, simulator: Simulator, bus: can.BusABC) -> None:
+        self.server = server
+        self.simulator = simulator
+        self._bus = bus
+
+    @property
+    def port(self) -> int:
+        return self.server.port
+
+    def stop(self) -> None:
+        """Stop the simulator's threads, detach it and stop the server."""
+        self.simulator.stop()
+        with contextlib.suppress(Exception):
+            self._bus.shutdown()
+        self.server.stop()
+
+    def __enter__(self) -> EmbeddedSimulator:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+
+def run_embedded(
+    cfg: SeekerConfig,
+    host: str | None = None,
+    port: int | None = None,
+    *,
+    seed: int = 0,
+    mass_scale: float = 1.0,
+    friction_scale: float = 1.0,
+) -> EmbeddedSimulator:
+    """Start a socketcand bus server on host:port (defaults from cfg.bus; port 0 = any free
+    one) with the simulator attached through a local port. Raises BusError when the port is
+    taken. Stop it with ``.stop()`` (or use it as a context manager)."""
+    from sim.local_bus import LocalBus
+
+    server = BusServer(
+        cfg.bus.host if host is None else host,
+        cfg.bus.port if port is None else port,
+        channel=cfg.bus.channel,
+        bitrate=cfg.bus.bitrate,
+        seed=seed,
+    )
+    sim = Simulator(
+        cfg,
+        seed=seed,
+        mass_scale=mass_scale,
+        friction_scale=friction_scale,
+        bus_faults=lambda drop, delay, silence: server.set_faults(drop, delay, silence),
+    )
+    server.start()
+    local = server.attach_local("simulator")
+    bus = LocalBus(local)
+    local.on_frame = sim.handle  # synchronous, in the dispatch thread (replaces the queue)
+    sim.connect(bus)
+    sim.start_ticker()
+    return EmbeddedSimulator(server, sim, bus)

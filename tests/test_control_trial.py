@@ -1,0 +1,281 @@
+"""End to end: `seeker trial` against the simulator in another process, over socketcand."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import pytest
+
+from control.loop import Pacing
+from control.safety import StopReason
+from control.telemetry import NullSink
+from drivers.bus import BusSpec, open_bus
+from drivers.config import SeekerConfig
+from drivers.errors import TrialError
+from sim.sim_control import SimControlClient
+from tools.trial_runner import TrialRequest, TrialResult, embedded_simulator, run_trial
+
+ROOT = Path(__file__).resolve().parent.parent
+CFG = SeekerConfig()
+POLICIES = ("optimal", "bang-bang", "certainty-equivalence")
+
+
+@pytest.fixture(scope="module")
+def sim_bus() -> Iterator[BusSpec]:
+    with embedded_simulator(CFG) as spec:
+        yield spec
+
+
+class BusLog(can.Listener):
+    """A second client on the bus recording what the controller sent."""
+
+    def __init__(self) -> None:
+        self.frames: list[tuple[int, bytes]] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.frames.append((msg.arbitration_id, bytes(msg.data)))
+
+
+class InjectAt(NullSink):
+    """Injects a simulator fault from the cycle at bus time at_s (a test-only sink)."""
+
+    def __init__(self, spec: BusSpec, at_s: float, **fault: object) -> None:
+        self.spec = spec
+        self.at_ns = int(at_s * 1e9)
+        self.fault = fault
+        self.done = False
+
+    def cycle(self, ts_ns: int, *args: object) -> None:
+        if not self.done and ts_ns >= self.at_ns:
+            self.done = True
+            bus = open_bus(self.spec)
+            try:
+                with SimControlClient(bus, CFG.sim_control.node_id) as c:
+                    c.inject(**self.fault)  # type: ignore[arg-type]
+            finally:
+                bus.shutdown()
+
+
+def _trial(spec: BusSpec, policy: str, coin: float, **kw: object) -> TrialResult:
+    return run_trial(TrialRequest(policy, coin, Pacing.LOCKSTEP, CFG, bus=spec), **kw)  # type: ignore[arg-type]
+
+
+def _clear_faults(spec: BusSpec) -> None:
+    bus = open_bus(spec)
+    try:
+        with SimControlClient(bus, CFG.sim_control.node_id) as c:
+            c.inject(silence_node=0, sensor_miss=False)
+            c.inject(reboot_node=CFG.drives[0].node_id)
+            c.inject(reboot_node=CFG.drives[1].node_id)
+    finally:
+        bus.shutdown()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("policy", POLICIES)
+@pytest.mark.parametrize("coin", [0.04, 0.25, 0.47])
+def test_trial_finds_the_coin_as_predicted(sim_bus: BusSpec, policy: str, coin: float) -> None:
+    r = _trial(sim_bus, policy, coin)
+    assert r.stop_reason is StopReason.COMPLETED_FOUND, r.stop_message
+    assert r.found and r.exit_code == 0
+    assert r.final_error_m is not None and r.final_error_m < 0.005
+    tol = max(0.03 * r.predicted_total_time_s, 0.020)
+    assert abs(r.total_time_s - r.predicted_total_time_s) <= tol, (
+        r.total_time_s,
+        r.predicted_total_time_s,
+    )
+    assert r.detect_time_s is not None and r.detect_time_s < r.total_time_s
+    assert r.max_tracking_error_m < CFG.control.max_tracking_error_m
+
+
+def test_lockstep_is_deterministic(sim_bus: BusSpec) -> None:
+    a = _trial(sim_bus, "optimal", 0.31)
+    b = _trial(sim_bus, "optimal", 0.31)
+    keys = (
+        "found",
+        "detect_time_s",
+        "total_time_s",
+        "final_error_m",
+        "coin_estimate_m",
+        "max_tracking_error_m",
+        "cycles",
+        "stop_reason",
+    )
+    da, db = a.to_json_dict(), b.to_json_dict()
+    assert {k: da[k] for k in keys} == {k: db[k] for k in keys}
+    assert a.outcome is not None and b.outcome is not None
+    assert a.outcome.final_q_rad == b.outcome.final_q_rad
+
+
+def _disabled(log: BusLog) -> bool:
+    """The controller sent quick stop, then disable voltage, to both drives, then NMT stop."""
+    ok = True
+    for d in CFG.drives:
+        assert d.rpdo_control is not None
+        words = [data for cob, data in log.frames if cob == d.rpdo_control.cob_id]
+        ok &= bytes([0x02, 0]) in words and words[-1] == bytes([0x00, 0])
+        ok &= (0x000, bytes([0x02, d.node_id])) in log.frames
+    return ok
+
+
+def _with_log(spec: BusSpec, fn: object) -> tuple[TrialResult, BusLog]:
+    bus = open_bus(spec)
+    log = BusLog()
+    notifier = can.Notifier(bus, [log], 0.05)
+    try:
+        r = fn()  # type: ignore[operator]
+        time.sleep(0.2)
+    finally:
+        notifier.stop()
+        bus.shutdown()
+    return r, log
+
+
+def _assert_arm_stops(spec: BusSpec) -> None:
+    bus = open_bus(spec)
+    try:
+        with SimControlClient(bus, CFG.sim_control.node_id) as c:
+            st = c.true_state()
+    finally:
+        bus.shutdown()
+    assert max(abs(w) for w in st.dq_rad_s) < 0.05, st
+
+
+def test_silent_drive_stops_on_the_watchdog(sim_bus: BusSpec) -> None:
+    inj = InjectAt(sim_bus, 0.3, silence_node=CFG.drives[1].node_id)
+    try:
+        r, log = _with_log(sim_bus, lambda: _trial(sim_bus, "optimal", 0.4, sink=inj))
+    finally:
+        _clear_faults(sim_bus)
+    assert r.stop_reason in (StopReason.WATCHDOG, StopReason.HEARTBEAT_LOST), r.stop_message
+    assert "elbow" in r.stop_message and r.exit_code == 1 and not r.found
+    assert _disabled(log)
+
+
+def test_drive_fault_emcy_stops(sim_bus: BusSpec) -> None:
+    inj = InjectAt(sim_bus, 0.3, drive_fault=CFG.drives[0].node_id)
+    try:
+        r, log = _with_log(sim_bus, lambda: _trial(sim_bus, "bang-bang", 0.4, sink=inj))
+    finally:
+        _clear_faults(sim_bus)
+    assert r.stop_reason in (StopReason.EMCY, StopReason.DRIVE_FAULT), r.stop_message
+    assert "shoulder" in r.stop_message and r.exit_code == 1
+    assert _disabled(log)
+
+
+def test_missed_detection_is_not_found_at_the_end_of_the_path(sim_bus: BusSpec) -> None:
+    inj = InjectAt(sim_bus, 0.0, sensor_miss=True)
+    try:
+        r, log = _with_log(sim_bus, lambda: _trial(sim_bus, "optimal", 0.2, sink=inj))
+    finally:
+        _clear_faults(sim_bus)
+    assert r.stop_reason is StopReason.NOT_FOUND, r.stop_message
+    assert not r.found and r.exit_code == 0 and r.detect_time_s is None
+    assert r.outcome is not None
+    end_x = CFG.path.start_m[0] + CFG.path.search_length_m
+    assert abs(r.outcome.final_x_m[0] - end_x) < 0.002
+    assert _disabled(log)
+    _assert_arm_stops(sim_bus)
+
+
+def test_bad_input_is_refused_before_anything_moves() -> None:
+    for policy, coin in (("optimal", 0.8), ("optimal", -0.1), ("nonsense", 0.2)):
+        with pytest.raises(TrialError):
+            run_trial(TrialRequest(policy, coin, bus=BusSpec("virtual", "unused")))
+    from dataclasses import replace
+
+    from drivers.config import PathConfig
+
+    short = replace(CFG, path=PathConfig(start_m=(-0.5, 0.45), end_m=(0.2, 0.45)))
+    with pytest.raises(TrialError, match="runout"):
+        run_trial(
+            TrialRequest(
+                "certainty-equivalence", 0.2, config=short, bus=BusSpec("virtual", "unused")
+            )
+        )
+
+
+def _cli(*args: str) -> subprocess.Popen[str]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "trial", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+
+
+def test_cli_json_and_exit_codes(sim_bus: BusSpec) -> None:
+    port = str(sim_bus.kwargs["port"])
+    p = _cli("--policy", "optimal", "--coin", "0.2", "--json", "-i", "socketcand", "--port", port)
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 0, err
+    d = json.loads(out)
+    for key in (
+        "policy",
+        "coin_s_m",
+        "found",
+        "detect_time_s",
+        "total_time_s",
+        "predicted_total_time_s",
+        "final_error_m",
+        "max_tracking_error_m",
+        "cycles",
+        "deadline_misses",
+        "stop_reason",
+    ):
+        assert key in d
+    assert d["found"] is True and d["stop_reason"] == "completed_found"
+    p = _cli("--policy", "optimal", "--coin", "0.9", "-i", "socketcand", "--port", port)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 2 and "outside the search interval" in err and "Traceback" not in err
+
+
+def test_ctrl_c_mid_trial_is_a_controlled_stop(sim_bus: BusSpec) -> None:
+    port = str(sim_bus.kwargs["port"])
+    bus = open_bus(sim_bus)
+    log = BusLog()
+    notifier = can.Notifier(bus, [log], 0.05)
+    try:
+        p = _cli(
+            "--policy",
+            "certainty-equivalence",
+            "--coin",
+            "0.45",
+            "--json",
+            "--pace",
+            "realtime",
+            "-i",
+            "socketcand",
+            "--port",
+            port,
+        )
+        deadline = time.monotonic() + 60
+        # passively count SYNCs of the loop (no SDO: the trial itself talks to sim control)
+        while time.monotonic() < deadline:
+            if sum(1 for cob, _ in list(log.frames) if cob == CFG.control.sync_cob_id) > 600:
+                break
+            time.sleep(0.01)
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=60)
+    finally:
+        notifier.stop()
+        bus.shutdown()
+    assert p.returncode == 130, err
+    import collections
+    print(collections.Counter(c for c, _ in log.frames).most_common(20))
+    assert out.strip(), err
+    d = json.loads(out)
+    assert d["stop_reason"] == "interrupted" and d["found"] is False
+    assert "interrupted" in err
+    assert _disabled(log)
+    _assert_arm_stops(sim_bus)  # braked to rest before disabling

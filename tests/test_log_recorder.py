@@ -1,0 +1,492 @@
+"""tools.recorder + tools.mcap_read: a trial's MCAP file, read back with the mcap reader."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from control.telemetry import LogLevel
+from drivers.config import SeekerConfig
+from drivers.errors import ConfigError, SeekerError
+from drivers.robot import load_robot
+from tools import foxglove_schemas as fx
+from tools.mcap_read import McapReadError, read_mcap
+from tools.recorder import PlanarKinematics, RecorderState, open_recorder
+
+ROOT = Path(__file__).resolve().parents[1]
+CFG = SeekerConfig()
+META: dict[str, Any] = {
+    "policy": "optimal",
+    "coin_s_m": 0.2,
+    "coin_xy_m": [-0.3, 0.45],
+    "path_points_m": [[-0.5, 0.45], [0.5, 0.45]],
+    "sensing_radius_m": 0.015,
+}
+
+#: Conformance data: the "required" lists of Foxglove's published JSON schemas
+#: (foxglove-sdk schemas/jsonschema/{FrameTransforms,SceneUpdate,Log}.json), transcribed here
+#: independently of tools.foxglove_schemas.
+OFFICIAL_REQUIRED: dict[str, dict[str, list[str]]] = {
+    "foxglove.FrameTransforms": {
+        "$": ["transforms"],
+        "$.transforms[]": [
+            "timestamp",
+            "parent_frame_id",
+            "child_frame_id",
+            "translation",
+            "rotation",
+        ],
+        "$.transforms[].translation": ["x", "y", "z"],
+        "$.transforms[].rotation": ["x", "y", "z", "w"],
+    },
+    "foxglove.SceneUpdate": {
+        "$": ["deletions", "entities"],
+        "$.entities[]": [
+            "timestamp",
+            "frame_id",
+            "id",
+            "lifetime",
+            "frame_locked",
+            "metadata",
+            "arrows",
+            "cubes",
+            "spheres",
+            "cylinders",
+            "lines",
+            "triangles",
+            "texts",
+            "models",
+        ],
+        "$.entities[].lines[]": [
+            "type",
+            "pose",
+            "thickness",
+            "scale_invariant",
+            "points",
+            "color",
+            "colors",
+            "indices",
+        ],
+        "$.entities[].cylinders[]": ["pose", "size", "bottom_scale", "top_scale", "color"],
+        "$.entities[].lines[].points[]": ["x", "y", "z"],
+        "$.entities[].cylinders[].color": ["r", "g", "b", "a"],
+        "$.entities[].cylinders[].pose": ["position", "orientation"],
+    },
+    "foxglove.Log": {"$": ["timestamp", "level", "message", "name", "file", "line"]},
+}
+
+
+def _objects_at(data: Any, path: str) -> list[Any]:
+    """All values at a simple path like $.entities[].lines[] (arrays flattened)."""
+    values = [data]
+    for part in path.split(".")[1:]:
+        name, is_array = (part[:-2], True) if part.endswith("[]") else (part, False)
+        nxt: list[Any] = []
+        for v in values:
+            if isinstance(v, dict) and name in v:
+                nxt.extend(v[name] if is_array else [v[name]])
+        values = nxt
+    return values
+
+
+def _kin() -> PlanarKinematics:
+    return PlanarKinematics.from_link_lengths(0.30, 0.45)
+
+
+def _cycle(rec: Any, k: int, q: tuple[float, float] = (0.1, 0.2), phase: str = "search") -> None:
+    ts = k * CFG.control.period_ns
+    rec.cycle(
+        ts,
+        q,
+        (0.01, -0.02),
+        (1.0, -0.5),
+        (0.9, -0.4),
+        (0.001 * k - 0.5, 0.45),
+        (0.001 * k - 0.5, 0.4501),
+        (0.5, 0.0),
+        (0.49, 0.001),
+        0.001 * k,
+        phase,
+    )
+
+
+@pytest.fixture(scope="module")
+def recorded(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[Path, list[tuple[int, int, bytes, bool]]]:
+    """A recording of 400 cycles with CAN traffic, events, segments, an edge and a summary."""
+    path = tmp_path_factory.mktemp("rec") / "trial.mcap"
+    rng = random.Random(7)
+    frames: list[tuple[int, int, bytes, bool]] = []
+    with open_recorder(str(path), CFG, META, kinematics=_kin()) as rec:
+        rec.event(0, LogLevel.INFO, "bring-up: drives enabled")
+        rec.segments(
+            0,
+            "search",
+            [
+                {
+                    "t_start_s": 0.0,
+                    "duration_s": 0.4,
+                    "s_start_m": 0.0,
+                    "v_start_mps": 0.0,
+                    "accel_mps2": 2.0,
+                }
+            ],
+        )
+        for k in range(400):
+            ts = k * CFG.control.period_ns
+            for can_id, rx in (
+                (0x80, False),
+                (0x201, False),
+                (0x202, False),
+                (0x181, True),
+                (0x182, True),
+            ):
+                data = bytes(
+                    rng.randrange(256) for _ in range(0 if can_id == 0x80 else rng.randrange(1, 9))
+                )
+                frames.append((ts, can_id, data, rx))
+                rec.can_frame(ts, can_id, data, rx)
+            q = (0.3 * math.sin(k / 50), -0.8 + 0.2 * math.cos(k / 40))
+            _cycle(rec, k, q, "search" if k < 300 else "return")
+            if k == 300:
+                rec.sensor_edge(ts, True, 299_500, 0.3)
+                rec.segments(
+                    ts,
+                    "return",
+                    [
+                        {
+                            "t_start_s": 0.3,
+                            "duration_s": 0.2,
+                            "s_start_m": 0.3,
+                            "v_start_mps": 0.5,
+                            "accel_mps2": -2.5,
+                        }
+                    ],
+                )
+        rec.event(400 * CFG.control.period_ns, LogLevel.WARNING, "stopped: at rest over the coin")
+        rec.summary(
+            400 * CFG.control.period_ns, {"policy": "optimal", "found": True, "total_time_s": 0.4}
+        )
+    return path, frames
+
+
+def test_every_channel_has_a_jsonschema_and_every_message_conforms(recorded: Any) -> None:
+    path, _ = recorded
+    contents = read_mcap(path)
+    assert contents.complete
+    assert contents.topics() == set(fx.TOPICS)
+    schemas = {c.topic: c for c in contents.channels.values()}
+    for info in schemas.values():
+        assert info.schema_encoding == "jsonschema" and info.message_encoding == "json"
+        assert info.schema is not None and info.schema_name == info.schema["title"]
+    assert schemas["/tf"].schema_name == "foxglove.FrameTransforms"
+    assert schemas["/scene"].schema_name == "foxglove.SceneUpdate"
+    assert schemas["/log"].schema_name == "foxglove.Log"
+    for m in contents.messages:
+        schema = schemas[m.topic].schema
+        assert schema is not None
+        assert fx.validate(m.data, schema) == [], (m.topic, m.data)
+    # the summary section's statistics agree with what we decoded, channel by channel
+    counts: dict[int, int] = {}
+    by_topic = {c.topic: cid for cid, c in contents.channels.items()}
+    for m in contents.messages:
+        counts[by_topic[m.topic]] = counts.get(by_topic[m.topic], 0) + 1
+    assert contents.statistics_counts == counts
+
+
+def test_raw_can_channel_holds_every_frame_given_in_order(recorded: Any) -> None:
+    path, frames = recorded
+    got = [
+        (m.log_time_ns, m.data["id"], bytes.fromhex(m.data["data"]), m.data["direction"] == "rx")
+        for m in read_mcap(path).topic("/can/raw")
+    ]
+    assert got == frames
+    for m in read_mcap(path).topic("/can/raw"):
+        assert m.data["dlc"] == len(m.data["data"]) // 2
+        assert m.publish_time_ns == m.log_time_ns
+        assert m.data["timestamp"]["sec"] * 10**9 + m.data["timestamp"]["nsec"] == m.log_time_ns
+
+
+def test_foxglove_channels_carry_the_official_required_fields(recorded: Any) -> None:
+    path, _ = recorded
+    contents = read_mcap(path)
+    schema_of = {c.topic: c.schema_name for c in contents.channels.values()}
+    checked = 0
+    for m in contents.messages:
+        required = OFFICIAL_REQUIRED.get(schema_of[m.topic])
+        if required is None:
+            continue
+        for where, fields in required.items():
+            for obj in _objects_at(m.data, where):
+                missing = [f for f in fields if f not in obj]
+                assert not missing, (m.topic, where, missing)
+                checked += 1
+    assert checked > 100
+    # and our schema texts declare the same required fields
+    for name, required in OFFICIAL_REQUIRED.items():
+        schema = next(s for s in fx.TOPICS.values() if s["title"] == name)
+        assert schema["required"] == required["$"]
+
+
+def test_transforms_reproduce_the_arm_forward_kinematics(recorded: Any) -> None:
+    path, _ = recorded
+    contents = read_mcap(path)
+    robot = load_robot(CFG)
+    joints = {m.log_time_ns: m.data["position_rad"] for m in contents.topic("/joint_states")}
+    tfs = contents.topic("/tf")
+    assert 30 <= len(tfs) <= 50  # 400 ms of cycles at one /tf per 10 ms
+    for m in tfs:
+        x, y, heading = 0.0, 0.0, 0.0
+        chain = [t["child_frame_id"] for t in m.data["transforms"]]
+        assert chain == ["link1", "link2", "sensor"]
+        for t in m.data["transforms"]:
+            tx, ty = t["translation"]["x"], t["translation"]["y"]
+            x += tx * math.cos(heading) - ty * math.sin(heading)
+            y += tx * math.sin(heading) + ty * math.cos(heading)
+            r = t["rotation"]
+            assert math.isclose(r["x"] ** 2 + r["y"] ** 2 + r["z"] ** 2 + r["w"] ** 2, 1.0)
+            heading += 2 * math.atan2(r["z"], r["w"])
+        ex, ey = robot.tool_position(tuple(joints[m.log_time_ns]))
+        assert x == pytest.approx(ex, abs=1e-9) and y == pytest.approx(ey, abs=1e-9)
+
+
+def test_urdf_kinematics_match_the_link_lengths() -> None:
+    a = PlanarKinematics.from_config(CFG).transforms((0.4, -1.1))
+    b = _kin().transforms((0.4, -1.1))
+    for (pa, ca, ta, ra), (pb, cb, tb, rb) in zip(a, b, strict=True):
+        assert (pa, ca) == (pb, cb)
+        assert ta == pytest.approx(tb) and ra == pytest.approx(rb)
+
+
+def test_scene_shows_path_coin_and_sensing_disc(recorded: Any) -> None:
+    path, _ = recorded
+    (scene,) = read_mcap(path).topic("/scene")
+    ents = {e["id"]: e for e in scene.data["entities"]}
+    assert {"path", "coin", "sensing_disc"} <= set(ents)
+    pts = [(p["x"], p["y"]) for p in ents["path"]["lines"][0]["points"]]
+    assert pts == [tuple(p) for p in META["path_points_m"]]
+    coin = ents["coin"]["cylinders"][0]
+    assert (coin["pose"]["position"]["x"], coin["pose"]["position"]["y"]) == tuple(
+        META["coin_xy_m"]
+    )
+    assert coin["size"]["x"] == pytest.approx(CFG.sensor.target_diameter_m)
+    disc = ents["sensing_disc"]
+    assert disc["frame_id"] == "sensor" and disc["frame_locked"] is True
+    assert disc["cylinders"][0]["size"]["x"] == pytest.approx(2 * META["sensing_radius_m"])
+
+
+def test_task_segments_edges_log_and_summary_are_decoded(recorded: Any) -> None:
+    path, _ = recorded
+    c = read_mcap(path)
+    task = c.topic("/task")
+    assert len(task) == 400
+    assert [m.data["phase"] for m in task].count("return") == 100
+    # the path runs along +x: the signed speed along the path is the x velocity
+    assert task[5].data["speed_act_mps"] == pytest.approx(0.49)
+    assert task[5].data["error_m"] == pytest.approx(1e-4)
+    assert [m.data["phase"] for m in c.topic("/planner/segments")] == ["search", "return"]
+    (edge,) = c.topic("/sensor/edges")
+    assert edge.data["active"] is True and edge.log_time_ns == 300 * CFG.control.period_ns
+    levels = [m.data["level"] for m in c.topic("/log")]
+    assert levels[:2] == [LogLevel.INFO.value, LogLevel.WARNING.value]
+    (summary,) = c.topic("/trial/summary")
+    assert summary.data["result"]["found"] is True and summary.data["recorder_dropped"] == 0
+    meta = c.trial_meta()
+    assert meta["policy"] == "optimal" and meta["coin_xy_m"] == META["coin_xy_m"]
+
+
+def test_a_full_queue_drops_and_counts_never_blocks(tmp_path: Path) -> None:
+    path = tmp_path / "drops.mcap"
+    rec = open_recorder(str(path), CFG, META, kinematics=_kin(), queue_capacity=16)
+    n = 20_000
+    for k in range(n):
+        rec.can_frame(k, 0x181, b"\x00\x01", True)
+    stats = rec.close()
+    got = len(read_mcap(path).topic("/can/raw"))
+    assert stats.dropped > 0
+    assert got + stats.dropped == n
+    assert stats.queue_high_water <= 16
+
+
+def test_close_is_idempotent_and_late_calls_are_counted_not_raised(tmp_path: Path) -> None:
+    rec = open_recorder(str(tmp_path / "c.mcap"), CFG, META, kinematics=_kin())
+    _cycle(rec, 0)
+    first = rec.close()
+    assert rec.state is RecorderState.CLOSED
+    rec.can_frame(1, 0x80, b"", False)
+    rec.event(1, LogLevel.ERROR, "late")
+    second = rec.close()
+    assert second.dropped == first.dropped + 2
+    assert second.written == first.written
+    assert read_mcap(tmp_path / "c.mcap").complete
+
+
+def test_bad_options_are_refused_with_the_key_named(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="queue_capacity"):
+        open_recorder(str(tmp_path / "x.mcap"), CFG, META, kinematics=_kin(), queue_capacity=1)
+    with pytest.raises(ConfigError, match="path_points_m"):
+        open_recorder(str(tmp_path / "y.mcap"), CFG, {"coin_xy_m": [0, 0]}, kinematics=_kin())
+    with pytest.raises(ConfigError, match="--out"):
+        open_recorder(str(tmp_path), CFG, META, kinematics=_kin())
+
+
+# --------------------------------------------------------------------------- damaged files
+
+
+def test_truncated_file_is_a_clear_error_strictly_and_a_prefix_when_recovering(
+    recorded: Any, tmp_path: Path
+) -> None:
+    path, frames = recorded
+    whole = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole[: len(whole) * 2 // 3])
+    with pytest.raises(McapReadError, match="truncated or corrupt") as info:
+        read_mcap(cut)
+    assert isinstance(info.value, SeekerError) and str(cut) in str(info.value)
+    rec = read_mcap(cut, recover=True)
+    assert not rec.complete and rec.stopped_because
+    can = [
+        (m.log_time_ns, m.data["id"], bytes.fromhex(m.data["data"])) for m in rec.topic("/can/raw")
+    ]
+    assert 0 < len(can) < len(frames)
+    assert can == [(t, i, d) for t, i, d, _ in frames[: len(can)]]
+
+
+def test_garbage_and_missing_files_are_clear_errors(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file at all")
+    with pytest.raises(McapReadError, match=r"bad\.mcap"):
+        read_mcap(bad)
+    assert read_mcap(bad, recover=True).messages == []
+    with pytest.raises(McapReadError, match="no such file"):
+        read_mcap(tmp_path / "missing.mcap")
+
+
+def test_schema_checker_reports_missing_and_mistyped_fields() -> None:
+    msg = {"timestamp": {"sec": 0, "nsec": 5}, "level": 9, "message": "x", "name": "n", "file": ""}
+    problems = fx.validate(msg, fx.LOG)
+    assert any("line" in p for p in problems) and any("level" in p for p in problems)
+    assert fx.validate({"transforms": [{"timestamp": {"sec": -1, "nsec": 0}}]}, fx.FRAME_TRANSFORMS)
+
+
+# --------------------------------------------------------------------------- killed processes
+
+_CHILD = r"""
+import sys, time
+from drivers.config import SeekerConfig
+from tools.recorder import PlanarKinematics, install_signal_finaliser, open_recorder
+meta = {"policy": "optimal", "coin_xy_m": [0.0, 0.45],
+                    "path_points_m": [[-0.5, 0.45], [0.5, 0.45]], "sensing_radius_m": 0.015}
+rec = open_recorder(sys.argv[1], SeekerConfig(), meta,
+                    kinematics=PlanarKinematics.from_link_lengths(0.3, 0.45))
+if sys.argv[2] == "finalise":
+    install_signal_finaliser(rec)
+t0 = time.monotonic()
+k = 0
+while True:  # a 1 kHz loop on the wall clock: bus time == wall time since start
+    delay = t0 + k * 0.001 - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
+    ts = k * 1_000_000
+    rec.can_frame(ts, 0x80, b"", False)
+    rec.cycle(ts, (0.1, 0.2), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.45), (0.0, 0.45),
+              (0.0, 0.0), (0.0, 0.0), 0.0, "search")
+    if k % 50 == 0:
+        print(k, flush=True)
+    k += 1
+"""
+
+
+def _run_child(path: Path, mode: str, until_cycle: int, sig: int) -> tuple[int, int]:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _CHILD, str(path), mode],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert proc.stdout is not None
+    last = -1
+    try:
+        for line in proc.stdout:
+            last = int(line)
+            if last >= until_cycle:
+                break
+        proc.send_signal(sig)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert last >= until_cycle, proc.stderr.read() if proc.stderr else ""
+    return last, proc.returncode
+
+
+@pytest.mark.slow
+def test_sigkill_leaves_all_but_the_last_second_recoverable(tmp_path: Path) -> None:
+    path = tmp_path / "killed.mcap"
+    last_cycle, rc = _run_child(path, "plain", 2500, signal.SIGKILL)
+    assert rc == -signal.SIGKILL
+    with pytest.raises(McapReadError):
+        read_mcap(path)
+    contents = read_mcap(path, recover=True)
+    assert not contents.complete
+    cycles = [m.log_time_ns // 1_000_000 for m in contents.topic("/joint_states")]
+    assert cycles == list(range(len(cycles)))  # nothing missing before the cut
+    # the child had run at least last_cycle ms of bus (= wall) time when it was killed
+    assert cycles[-1] >= last_cycle - 1000
+    assert len(contents.topic("/can/raw")) >= len(cycles) - 1
+
+
+@pytest.mark.slow
+def test_sigint_with_the_finaliser_leaves_a_complete_file(tmp_path: Path) -> None:
+    path = tmp_path / "interrupted.mcap"
+    last_cycle, rc = _run_child(path, "finalise", 1000, signal.SIGINT)
+    assert rc != 0
+    contents = read_mcap(path)  # strict: footer and summary present
+    assert contents.complete
+    cycles = [m.log_time_ns // 1_000_000 for m in contents.topic("/joint_states")]
+    assert cycles == list(range(len(cycles))) and cycles[-1] >= last_cycle
+    assert contents.topic("/log")[-1].data["message"].startswith("recorder closed")
+    assert sum((contents.statistics_counts or {}).values()) == len(contents.messages)
+
+
+def test_sigterm_with_the_finaliser_leaves_a_complete_file(tmp_path: Path) -> None:
+    path = tmp_path / "terminated.mcap"
+    _, rc = _run_child(path, "finalise", 200, signal.SIGTERM)
+    assert rc == 128 + signal.SIGTERM
+    assert read_mcap(path).complete
+
+
+def test_schema_texts_are_valid_json() -> None:
+    for schema in fx.TOPICS.values():
+        assert json.loads(fx.schema_bytes(schema)) == schema
+
+
+def test_signed_speed_follows_the_tangent_of_a_turning_path(tmp_path: Path) -> None:
+    meta = {**META, "path_points_m": [[0.0, 0.3], [0.2, 0.3], [0.2, 0.5], [0.0, 0.5]]}
+    path = tmp_path / "turn.mcap"
+    with open_recorder(str(path), CFG, meta, kinematics=_kin()) as rec:
+        for k, (x, v) in enumerate(
+            [
+                ((0.1, 0.3), (0.3, 0.0)),
+                ((0.2, 0.4), (0.0, 0.3)),
+                ((0.1, 0.5), (-0.3, 0.0)),
+                ((0.1, 0.3), (-0.2, 0.0)),
+            ]
+        ):
+            rec.cycle(k, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), x, x, v, v, 0.0, "search")
+    speeds = [m.data["speed_act_mps"] for m in read_mcap(path).topic("/task")]
+    assert speeds == pytest.approx([0.3, 0.3, 0.3, -0.2])

@@ -1,0 +1,101 @@
+"""``seeker bus``: run the socketcand-protocol bus server in the foreground with load stats."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import time
+from types import FrameType
+
+HELP = "serve a simulated CAN bus (socketcand protocol) and print bus-load statistics"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--host", default=None, help="address to bind (default 127.0.0.1; others must be explicit)"
+    )
+    parser.add_argument(
+        "--port", type=int, default=None, help="TCP port (default 29536; 0 = any free)"
+    )
+    parser.add_argument(
+        "-c", "--channel", default=None, help="channel name clients open (default vcan0)"
+    )
+    parser.add_argument(
+        "--bitrate", type=int, default=None, help="nominal bitrate in bit/s (default 1000000)"
+    )
+    parser.add_argument(
+        "--stats-interval",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="seconds between statistics lines (0 = none)",
+    )
+    parser.add_argument(
+        "--drop-rate", type=float, default=0.0, help="fault: drop each frame with this probability"
+    )
+    parser.add_argument(
+        "--delay-ms", type=float, default=0.0, help="fault: deliver every frame this much later"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the drop-rate RNG")
+    parser.add_argument("--config", default=None, metavar="FILE", help="seeker TOML configuration")
+
+
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    raise KeyboardInterrupt
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.budget import budget_from_config
+    from drivers.config import load_config
+    from drivers.errors import ConfigError
+    from sim.bus_server import BusServer
+
+    cfg = load_config(args.config)
+    host = cfg.bus.host if args.host is None else args.host
+    port = cfg.bus.port if args.port is None else args.port
+    channel = cfg.bus.channel if args.channel is None else args.channel
+    bitrate = cfg.bus.bitrate if args.bitrate is None else args.bitrate
+    if not 0 <= port < 65536:
+        raise ConfigError("--port", port, "a TCP port 0..65535 (0 = any free port)")
+    if bitrate <= 0:
+        raise ConfigError("--bitrate", bitrate, "a positive bitrate in bit/s, e.g. 1000000")
+    if args.stats_interval < 0:
+        raise ConfigError(
+            "--stats-interval", args.stats_interval, "seconds >= 0 (0 = no statistics)"
+        )
+    if not 0.0 <= args.drop_rate <= 1.0:
+        raise ConfigError("--drop-rate", args.drop_rate, "a probability 0..1")
+    if not 0.0 <= args.delay_ms <= 10_000:
+        raise ConfigError("--delay-ms", args.delay_ms, "0..10000 ms")
+    signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops it as cleanly as Ctrl-C
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # started in the background
+        signal.signal(signal.SIGINT, _interrupt)
+    server = BusServer(host=host, port=port, channel=channel, bitrate=bitrate, seed=args.seed)
+    server.start()
+    try:
+        server.set_faults(drop_rate=args.drop_rate, delay_s=args.delay_ms / 1e3)
+        print(
+            f"seeker bus: socketcand on {host}:{server.port} channel {channel}, {bitrate} bit/s",
+            flush=True,
+        )
+        print(budget_from_config(cfg).table(), flush=True)
+        server.stats()
+        try:
+            while server.running:
+                time.sleep(args.stats_interval if args.stats_interval > 0 else 0.5)
+                if args.stats_interval > 0:
+                    print(server.stats().line(), flush=True)
+        except KeyboardInterrupt:
+            pass
+        if not server.running:
+            print("seeker bus: the dispatch loop stopped (see the log)", flush=True)
+            return 1
+    finally:
+        final = server.stats()
+        server.stop()
+    print(
+        f"seeker bus: stopped; {final.frames_total} frames, {final.dropped_total} dropped, "
+        f"{final.bad_total} bad, {final.clients_dropped} clients kicked",
+        flush=True,
+    )
+    return 0

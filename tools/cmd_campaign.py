@@ -1,0 +1,125 @@
+"""``seeker campaign``: reproduce the paper's experiment over many coin positions."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+
+HELP = "run many trials of several policies (each on its own simulator) and summarise them"
+
+
+def _positive_int(name: str) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} {text!r} is not an integer; give e.g. 10"
+            ) from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{name} {value} must be at least 1")
+        return value
+
+    return parse
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--policies",
+        default="optimal,bang-bang,certainty-equivalence",
+        help="comma-separated policies (default: all three)",
+    )
+    parser.add_argument(
+        "--targets",
+        type=_positive_int("--targets"),
+        default=10,
+        metavar="N",
+        help="number of coin positions over the search interval (default 10)",
+    )
+    parser.add_argument(
+        "--repeats",
+        type=_positive_int("--repeats"),
+        default=1,
+        metavar="K",
+        help="trials per coin position and policy (default 1)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of the coin positions (default 0)"
+    )
+    parser.add_argument(
+        "--grid",
+        action="store_true",
+        help="coins on a midpoint grid instead of uniform random positions",
+    )
+    parser.add_argument("--out", required=True, metavar="DIR", help="campaign directory")
+    parser.add_argument(
+        "--workers",
+        type=_positive_int("--workers"),
+        default=1,
+        metavar="W",
+        help="parallel trials with the local executor (default 1)",
+    )
+    parser.add_argument(
+        "--executor",
+        default="local",
+        metavar="local|dask://HOST:PORT",
+        help="local process pool (default) or an existing Dask scheduler",
+    )
+    parser.add_argument(
+        "--config", default=None, metavar="FILE", help="setup TOML (default: the simulator)"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.config import load_config
+    from tools.campaign import parse_executor, parse_policies, plan_campaign, run_campaign
+
+    policies = parse_policies(args.policies)
+    parse_executor(args.executor)
+    cfg = load_config(args.config)
+    plan = plan_campaign(
+        policies, args.targets, args.repeats, args.seed, args.grid, cfg, args.config
+    )
+    outcome = run_campaign(
+        plan,
+        args.out,
+        cfg=cfg,
+        workers=args.workers,
+        executor=args.executor,
+        progress=not args.no_progress,
+    )
+    print(
+        f"{outcome.planned} trials: {outcome.ran} run, {outcome.skipped} already finished, "
+        f"{len(outcome.failed)} failed"
+    )
+    for trial_id, error in outcome.failed:
+        print(f"  failed {trial_id}: {error}")
+    print(format_table(outcome.summary))
+    print(f"wrote {args.out}/summary.csv and {args.out}/summary.json")
+    return 1 if outcome.failed else 0
+
+
+def _fmt(x: object, digits: int = 4) -> str:
+    if isinstance(x, int | float) and math.isfinite(x):
+        return f"{x:.{digits}f}"
+    return "–"
+
+
+def format_table(summary: dict[str, object]) -> str:
+    """The per-policy numbers of summary.json as a plain-text table."""
+    policies = summary.get("policies", {})
+    assert isinstance(policies, dict)
+    lines = [
+        f"{'policy':<23} {'n':>3} {'mean [s]':>9} {'± SE':>7} {'model [s]':>9} "
+        f"{'ratio':>7} {'± SE':>7} {'model':>7} {'paper':>7}"
+    ]
+    for name, e in policies.items():
+        lines.append(
+            f"{name:<23} {e.get('n_found', 0):>3} {_fmt(e.get('mean_total_time_s')):>9} "
+            f"{_fmt(e.get('sem_total_time_s')):>7} {_fmt(e.get('model_expected_time_s')):>9} "
+            f"{_fmt(e.get('ratio_to_optimal')):>7} {_fmt(e.get('ratio_sem')):>7} "
+            f"{_fmt(e.get('model_ratio_to_optimal')):>7} {_fmt(e.get('paper_ratio_to_optimal')):>7}"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,483 @@
+"""``seeker plan``: the search profile, its expected time and the runout it needs.
+
+The closed-form policies apply to the paper's problem (uniform density, ideal return, no
+speed limit, zero sensing radius); ``--solver auto`` uses them there and the numerical
+optimizer otherwise. A closed-form baseline (``--policy bang-bang``, or ``--solver
+closed-form``) is evaluated under whatever density, return model and radius are given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Any
+
+HELP = "plan a search profile: closed-form policies or the numerical optimizer"
+
+SOLVERS = ("auto", "closed-form", "numeric")
+PATHS = ("line", "raster", "polyline")
+RETURNS = ("ideal", "ruckig")
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not two numbers W,H") from None
+    return a, b
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    from planner.policies import Policy
+
+    parser.add_argument(
+        "--policy",
+        default=Policy.OPTIMAL.value,
+        choices=[p.value for p in Policy],
+        help="search policy (default optimal)",
+    )
+    parser.add_argument(
+        "--length",
+        type=_float,
+        default=None,
+        metavar="M",
+        help="length L of the search interval [m] (default 1, or the density file's length)",
+    )
+    parser.add_argument(
+        "--accel",
+        type=_float,
+        default=1.0,
+        metavar="M_S2",
+        help="acceleration bound A [m/s²] (default 1)",
+    )
+    parser.add_argument(
+        "--density",
+        default=None,
+        metavar="FILE.csv",
+        help="target density, CSV with header s,density (default uniform)",
+    )
+    parser.add_argument(
+        "--vmax",
+        type=_float,
+        default=None,
+        metavar="M_S",
+        help="speed limit along the path [m/s] (default none)",
+    )
+    parser.add_argument(
+        "--sensor-radius",
+        type=_float,
+        default=0.0,
+        metavar="M",
+        help="detection fires this far before the target [m] (default 0)",
+    )
+    parser.add_argument(
+        "--return",
+        dest="return_model",
+        default="ideal",
+        choices=RETURNS,
+        help="return model: the paper's ideal return or Ruckig's jerk-limited one",
+    )
+    parser.add_argument(
+        "--jerk",
+        type=_float,
+        default=None,
+        metavar="M_S3",
+        help="jerk limit of the Ruckig return [m/s³] (default from the configuration)",
+    )
+    parser.add_argument(
+        "--solver",
+        default="auto",
+        choices=SOLVERS,
+        help="closed form when it applies (auto), or force one",
+    )
+    parser.add_argument(
+        "--path",
+        default=None,
+        choices=PATHS,
+        help="plan along a task-space path (the configuration's geometry) instead of an "
+        "interval of --length: the speed limit comes from its curvature",
+    )
+    parser.add_argument(
+        "--raster-size",
+        type=_pair,
+        default=None,
+        metavar="W,H",
+        help="raster rectangle width,height [m] (default from the configuration)",
+    )
+    parser.add_argument(
+        "--spacing",
+        type=_float,
+        default=None,
+        metavar="M",
+        help="raster pass spacing [m] (default: from the sensing radius, 0.9 x 2r)",
+    )
+    parser.add_argument(
+        "--normal-accel",
+        type=_float,
+        default=None,
+        metavar="M_S2",
+        help="centripetal acceleration bound on curves [m/s²] (default from the configuration)",
+    )
+    parser.add_argument(
+        "--arm-limits",
+        action="store_true",
+        help="with --path: also limit the speed by the arm's joint speeds and torques "
+        "(inverse kinematics and dynamics of the configured arm)",
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument(
+        "--plot",
+        default=None,
+        metavar="FILE.png",
+        help="draw the three policies' velocity profiles (paper's Fig. 1)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.config import SeekerConfig
+    from planner.cost import expected_time_s
+    from planner.density import Density, load_csv
+    from planner.errors import PlanningError
+    from planner.policies import Policy, check_bounds, plan
+    from planner.profiles import Profile
+    from planner.returns import ReturnModel, return_model
+    from planner.runout import runout_m
+    from planner.solve import solve
+
+    density: Density | None = load_csv(args.density) if args.density else None
+    length_m = args.length if args.length is not None else (density.length_m if density else 1.0)
+    accel = args.accel
+    check_bounds(length_m, accel)
+    if density is not None and abs(density.length_m - length_m) > 1e-9 * max(1.0, length_m):
+        raise PlanningError(
+            f"density file {args.density!r} covers 0..{density.length_m:g} m but --length is "
+            f"{length_m:g} m; pass --length {density.length_m:g} or rescale the file"
+        )
+    if args.vmax is not None and not (math.isfinite(args.vmax) and args.vmax > 0):
+        raise PlanningError(
+            f"--vmax {args.vmax!r} m/s makes the interval impossible; give a positive speed limit"
+        )
+    radius = args.sensor_radius
+    if not (math.isfinite(radius) and 0.0 <= radius < length_m):
+        raise PlanningError(
+            f"--sensor-radius {radius!r} m must be in [0, {length_m:g}) m; pass e.g. 0.015"
+        )
+    ret_cfg = SeekerConfig().ret
+    jerk = args.jerk if args.jerk is not None else ret_cfg.jerk_mps3
+    if not (math.isfinite(jerk) and jerk > 0):
+        raise PlanningError(f"--jerk {jerk!r} m/s³ must be a positive jerk limit; pass e.g. 200")
+    ret: ReturnModel = return_model(args.return_model, accel, ret_cfg.speed_mps, jerk)
+
+    if args.path is not None:
+        return _run_path(args, density, accel, ret, radius)
+    policy = Policy(args.policy)
+
+    def evaluate(profile: Profile) -> float:
+        return expected_time_s(profile, density, ret, radius)
+
+    profile, used = solve(policy, length_m, accel, density, args.vmax, ret, radius, args.solver)
+    solver = used.value
+    expected = evaluate(profile)
+    runout = runout_m(profile, ret, radius)
+    baselines = {p.value: evaluate(plan(p, length_m, accel)) for p in Policy}
+    first = profile.segments[0]
+    result: dict[str, Any] = {
+        "policy": policy.value,
+        "solver": solver,
+        "length_m": length_m,
+        "accel_mps2": accel,
+        "return_model": args.return_model,
+        "jerk_mps3": jerk if args.return_model == "ruckig" else None,
+        "sensor_radius_m": radius,
+        "vmax_mps": args.vmax,
+        "density": args.density or "uniform",
+        "expected_time_s": expected,
+        "arrival_time_s": profile.arrival_time_s,
+        "switch_position_m": first.s_end_m,
+        "switch_time_s": first.t_end_s,
+        "peak_speed_mps": profile.peak_speed_mps,
+        "end_time_s": profile.end_time_s,
+        "end_position_m": profile.end_position_m,
+        "runout_m": runout,
+        "closed_form_expected_time_s": baselines,
+        "ratio_to_optimal": expected / baselines[Policy.OPTIMAL.value],
+        "segments": [s.to_dict() for s in profile.segments],
+    }
+    if args.plot:
+        _plot(
+            args.plot,
+            length_m,
+            accel,
+            baselines,
+            profile if solver == "numeric" else None,
+            expected,
+        )
+        result["plot"] = args.plot
+    if args.json:
+        json.dump(result, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+    else:
+        _print_table(result)
+    return 0
+
+
+def _run_path(args: argparse.Namespace, density: Any, accel: float, ret: Any, radius: float) -> int:
+    """``--path``: the optimizer along the configuration's path geometry."""
+    import numpy as np
+
+    from drivers.config import SeekerConfig
+    from planner.errors import PlanningError
+    from planner.path_plan import plan_path
+    from planner.paths import LinePath, Path, RasterPath, fillet_polyline, raster
+
+    cfg = SeekerConfig()
+    pc = cfg.path
+    if args.policy != "optimal":
+        raise PlanningError(
+            f"--path plans the optimum; --policy {args.policy} applies to the straight interval "
+            "only; drop --policy or --path"
+        )
+    normal = args.normal_accel if args.normal_accel is not None else pc.normal_accel_mps2
+    if not (math.isfinite(normal) and normal > 0):
+        raise PlanningError(f"--normal-accel {normal!r} m/s² must be positive; pass e.g. 2.0")
+    sensing = cfg.sensor.sensing_radius_m
+    path: Path
+    info: dict[str, Any] = {"kind": args.path}
+    if args.path == "line":
+        length = args.length if args.length is not None else math.dist(pc.start_m, pc.end_m)
+        if not (math.isfinite(length) and length > 0):
+            raise PlanningError(f"--length {length!r} m must be positive; pass e.g. 1.0")
+        x0, y0 = pc.start_m
+        ux, uy = (pc.end_m[0] - x0), (pc.end_m[1] - y0)
+        n = math.hypot(ux, uy)
+        path = LinePath((x0, y0), (x0 + ux / n * length, y0 + uy / n * length))
+    elif args.path == "raster":
+        size = args.raster_size if args.raster_size is not None else pc.raster_size_m
+        spacing = args.spacing if args.spacing is not None else pc.raster_spacing_m
+        if not (math.isfinite(spacing) and spacing >= 0):
+            raise PlanningError(f"--spacing {spacing!r} m must be positive; pass e.g. 0.025")
+        path = raster(pc.raster_origin_m, size, sensing, spacing_m=spacing)
+        assert isinstance(path, RasterPath)
+        info.update(
+            origin_m=list(path.origin_m),
+            size_m=list(path.size_m),
+            passes=path.passes,
+            spacing_m=path.spacing_m,
+            max_gap_m=path.max_gap_m,
+            sensing_radius_m=sensing,
+            covered=path.covers(sensing),
+        )
+    else:
+        path = fillet_polyline(pc.polyline_m, pc.fillet_radius_m)
+        info.update(points_m=[list(p) for p in pc.polyline_m], fillet_radius_m=pc.fillet_radius_m)
+    info["length_m"] = path.length_m
+    if density is not None and abs(density.length_m - path.length_m) > 1e-6:
+        raise PlanningError(
+            f"density file {args.density!r} covers 0..{density.length_m:g} m but the "
+            f"{args.path} path is {path.length_m:.6g} m long; give a density over the whole path"
+        )
+    extra: Any = args.vmax
+    if args.arm_limits:
+        from drivers.robot import load_robot
+        from tools.path_limits import arm_speed_limit
+
+        arm = arm_speed_limit(
+            load_robot(cfg),
+            path,
+            accel,
+            cfg.arm.max_joint_speed_rad_s,
+            (cfg.drives[0].max_torque_nm, cfg.drives[1].max_torque_nm),
+            cfg.arm.elbow_sign,
+        )
+        info["arm_min_speed_limit_mps"] = arm.min_mps()
+        vmax_const = args.vmax
+        extra = arm if vmax_const is None else (lambda s: np.minimum(arm(s), vmax_const))
+    pp = plan_path(path, accel, normal, density, extra, ret, radius)
+    info["min_speed_limit_mps"] = pp.speed_limit.min_mps()
+    prof = pp.profile
+    result: dict[str, Any] = {
+        "policy": "optimal",
+        "solver": "numeric",
+        "path": info,
+        "length_m": path.length_m,
+        "accel_mps2": accel,
+        "normal_accel_mps2": normal,
+        "return_model": args.return_model,
+        "sensor_radius_m": radius,
+        "vmax_mps": args.vmax,
+        "density": args.density or ("area-uniform" if args.path == "raster" else "uniform"),
+        "expected_time_s": pp.expected_time_s,
+        "naive_expected_time_s": pp.naive_expected_time_s,
+        "saving": pp.saving,
+        "arrival_time_s": prof.arrival_time_s,
+        "peak_speed_mps": prof.peak_speed_mps,
+        "end_time_s": prof.end_time_s,
+        "runout_m": pp.runout_m,
+        "segments": [s.to_dict() for s in prof.segments],
+    }
+    if args.plot:
+        _plot_path(args.plot, pp)
+        result["plot"] = args.plot
+    if args.json:
+        json.dump(result, sys.stdout, indent=2)
+        sys.stdout.write("\n")
+        return 0
+    out = sys.stdout
+    out.write(
+        f"optimal search along the {args.path} path ({path.length_m:.4f} m), "
+        f"A = {accel:g} m/s², normal bound {normal:g} m/s², return {args.return_model}\n"
+    )
+    if args.path == "raster":
+        verdict = "every point is covered" if info["covered"] else "POINTS ARE MISSED"
+        out.write(
+            f"  raster: {info['passes']} passes, spacing {info['spacing_m']:.4f} m "
+            f"(sensing radius {sensing:g} m: every point within {info['max_gap_m']:.4f} m "
+            f"of a pass; {verdict})\n"
+        )
+    out.write(f"  lowest speed limit  {info['min_speed_limit_mps']:.4f} m/s\n")
+    out.write(f"  expected time       {pp.expected_time_s:.4f} s\n")
+    out.write(
+        f"  naive profile       {pp.naive_expected_time_s:.4f} s (slowed to the lowest "
+        f"limit everywhere); the optimum saves {100 * pp.saving:.1f} %\n"
+    )
+    out.write(
+        f"  arrival at the end  {prof.arrival_time_s:.4f} s, peak speed "
+        f"{prof.peak_speed_mps:.4f} m/s, runout {pp.runout_m:.4f} m, "
+        f"{len(prof.segments)} segments\n"
+    )
+    if args.plot:
+        out.write(f"  plot written to {args.plot}\n")
+    return 0
+
+
+def _plot_path(path_png: str, pp: Any) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from planner.errors import PlanningError
+
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [1, 1.6]})
+    pts = pp.path.points_m(2000)
+    ax0.plot(pts[:, 0], pts[:, 1], "k-", lw=1)
+    ax0.set_aspect("equal")
+    ax0.set_xlabel("x [m]")
+    ax0.set_ylabel("y [m]")
+    ax0.set_title("search path")
+    s = np.linspace(0.0, pp.path.length_m, 3000)
+    v = np.array([pp.profile.speed_at_position(float(x)) for x in s])
+    vn = np.array([pp.naive_profile.speed_at_position(float(x)) for x in s])
+    lim = np.minimum(pp.speed_limit(s), 1.2 * max(float(v.max()), 1e-3))
+    ax1.plot(s, lim, color="0.7", lw=1, label="speed limit")
+    ax1.plot(s, v, "tab:red", label=f"optimal: E[T] = {pp.expected_time_s:.3f} s")
+    ax1.plot(s, vn, "tab:blue", ls="--", label=f"naive: E[T] = {pp.naive_expected_time_s:.3f} s")
+    ax1.set_xlabel("arc length s [m]")
+    ax1.set_ylabel("speed [m/s]")
+    ax1.set_title("optimal velocity profile")
+    ax1.grid(True, alpha=0.3)
+    ax1.legend(loc="upper right")
+    fig.tight_layout()
+    try:
+        fig.savefig(path_png, dpi=120)
+    except OSError as exc:
+        raise PlanningError(
+            f"cannot write plot {path_png!r}: {exc.strerror}; give a writable path"
+        ) from None
+    finally:
+        plt.close(fig)
+
+
+def _print_table(r: dict[str, Any]) -> None:
+    out = sys.stdout
+    out.write(
+        f"policy {r['policy']} ({r['solver']}), L = {r['length_m']:g} m, "
+        f"A = {r['accel_mps2']:g} m/s², return {r['return_model']}, "
+        f"sensor radius {r['sensor_radius_m']:g} m, density {r['density']}\n"
+    )
+    out.write(
+        f"  expected time    {r['expected_time_s']:.6f} s "
+        f"({r['ratio_to_optimal']:.6f} x closed-form optimal)\n"
+    )
+    out.write(f"  arrival at end   {r['arrival_time_s']:.6f} s\n")
+    out.write(f"  first switch     {r['switch_position_m']:.6f} m at {r['switch_time_s']:.6f} s\n")
+    out.write(f"  peak speed       {r['peak_speed_mps']:.6f} m/s\n")
+    out.write(f"  runout needed    {r['runout_m']:.6f} m\n")
+    out.write("  closed-form baselines (same return model and density):\n")
+    for name, value in r["closed_form_expected_time_s"].items():
+        out.write(f"    {name:<22} {value:.6f} s\n")
+    segs = r["segments"]
+    out.write(f"  {len(segs)} segments:\n")
+    out.write(
+        f"    {'t_start_s':>10} {'duration_s':>10} {'s_start_m':>10} "
+        f"{'v_start_mps':>11} {'accel_mps2':>10}\n"
+    )
+    shown = segs if len(segs) <= 12 else [*segs[:6], None, *segs[-5:]]
+    for s in shown:
+        if s is None:
+            out.write(f"    {'...':>10}\n")
+            continue
+        out.write(
+            f"    {s['t_start_s']:>10.5f} {s['duration_s']:>10.5f} {s['s_start_m']:>10.5f} "
+            f"{s['v_start_mps']:>11.5f} {s['accel_mps2']:>10.5f}\n"
+        )
+    if "plot" in r:
+        out.write(f"  plot written to {r['plot']}\n")
+
+
+def _plot(
+    path: str,
+    length_m: float,
+    accel: float,
+    baselines: dict[str, float],
+    numeric: Any,
+    numeric_expected: float,
+) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from planner.errors import PlanningError
+    from planner.policies import Policy, plan
+
+    colors = {
+        Policy.OPTIMAL: "tab:red",
+        Policy.BANG_BANG: "tab:blue",
+        Policy.CERTAINTY_EQUIVALENCE: "tab:green",
+    }
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for pol, color in colors.items():
+        prof = plan(pol, length_m, accel)
+        t = np.linspace(0.0, prof.arrival_time_s, 400)
+        _, v, _ = prof.states_at(t)
+        ax.plot(t, v, color=color, label=f"{pol.value}: E[T] = {baselines[pol.value]:.4f} s")
+    if numeric is not None:
+        t = np.linspace(0.0, numeric.arrival_time_s, 800)
+        _, v, _ = numeric.states_at(t)
+        ax.plot(t, v, "k--", lw=1, label=f"numeric: E[T] = {numeric_expected:.4f} s")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("speed [m/s]")
+    ax.set_title(f"Search velocity profiles, L = {length_m:g} m, A = {accel:g} m/s²")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=120)
+    except OSError as exc:
+        raise PlanningError(
+            f"cannot write plot {path!r}: {exc.strerror}; give a writable path"
+        ) from None
+    finally:
+        plt.close(fig)

@@ -1,0 +1,109 @@
+"""``seeker sim``: the simulated arm (two CiA 402 drives, the sensor, the sim-control node).
+
+By default it serves the socketcand bus itself (127.0.0.1:29536, channel vcan0) with every
+simulated node attached in-process; with ``-i/-c`` (e.g. ``-i socketcan -c vcan0``) or a
+python-can configuration it joins that bus instead. Prints one line when ready and runs until
+SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+from types import FrameType
+
+from tools.busopts import add_bus_arguments
+
+HELP = "run the simulated arm (drives, sensor, sim control) on the embedded bus or a given bus"
+
+
+def _scale(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number (e.g. 1.2)") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"{text} must be a finite factor >= 0 (1 = nominal)")
+    return value
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_bus_arguments(parser)
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of the sensor noise and bus faults (default 0)"
+    )
+    parser.add_argument(
+        "--mass-scale",
+        type=_scale,
+        default=1.0,
+        metavar="X",
+        help="multiply every link mass and inertia (model error; default 1)",
+    )
+    parser.add_argument(
+        "--friction-scale",
+        type=_scale,
+        default=1.0,
+        metavar="X",
+        help="multiply viscous and Coulomb friction (model error; default 1)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.bus import open_bus
+    from drivers.errors import ConfigError
+    from sim.simulator import Simulator, run_embedded
+    from tools.busopts import bus_spec_from_args, config_from_args
+
+    if args.mass_scale <= 0:
+        raise ConfigError("--mass-scale", args.mass_scale, "a positive factor (1 = nominal)")
+    cfg = config_from_args(args)
+    spec = bus_spec_from_args(args, cfg)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        if spec.embedded:
+            host = str(spec.kwargs.get("host", cfg.bus.host))
+            port = int(spec.kwargs.get("port", cfg.bus.port))
+            embedded = run_embedded(
+                cfg,
+                host,
+                port,
+                seed=args.seed,
+                mass_scale=args.mass_scale,
+                friction_scale=args.friction_scale,
+            )
+            print(
+                f"seeker sim: listening on {host}:{embedded.port} "
+                f"(socketcand, channel {cfg.bus.channel}); Ctrl-C to stop",
+                flush=True,
+            )
+            try:
+                while not stop.wait(0.2):
+                    pass
+            finally:
+                embedded.stop()
+        else:
+            sim = Simulator(
+                cfg, seed=args.seed, mass_scale=args.mass_scale, friction_scale=args.friction_scale
+            )
+            bus = open_bus(spec)
+            try:
+                sim.attach(bus)
+                print(f"seeker sim: attached to {spec.describe()}; Ctrl-C to stop", flush=True)
+                while not stop.wait(0.2):
+                    pass
+            finally:
+                sim.stop()
+                bus.shutdown()
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    print("seeker sim: stopped", file=sys.stderr, flush=True)
+    return 0

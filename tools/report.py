@@ -1,0 +1,299 @@
+"""The paper-reproduction report of a campaign directory: figures and a results table.
+
+``make_report(DIR)`` writes into ``DIR/report/``:
+
+* ``fig1_velocity_profiles.png``: the three policies' planned speed against position
+  (planner.policies.plan), as the paper's Fig. 1;
+* ``fig3a_velocity_one_target.png``: measured (and reference) speed along the path against
+  time for one coin, optimal against bang-bang, read from the trials' MCAP files (Fig. 3a);
+* ``fig3b_total_time_vs_target.png``: measured total time against coin position, every
+  policy, with the model's curves (planner.cost.total_times_s, the controller's return model
+  and detection offset) (Fig. 3b);
+* ``results.md``: measured mean ± standard error against the model, and the ratios to optimal
+  next to the paper's +15 % and +41 %.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from drivers.config import SeekerConfig, load_config
+from tools.campaign import (
+    CampaignError,
+    CampaignPlan,
+    load_plan,
+    load_results,
+    model_for,
+    summarise,
+)
+
+COLORS = {"optimal": "tab:red", "bang-bang": "tab:blue", "certainty-equivalence": "tab:green"}
+ALL_POLICIES = ("optimal", "bang-bang", "certainty-equivalence")
+
+
+@dataclass
+class ReportOutcome:
+    figures: list[Path] = field(default_factory=list)
+    results_md: Path | None = None
+    table_md: str = ""
+    fig3a_target_index: int | None = None
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def fig1_profiles(cfg: SeekerConfig, path: Path) -> Path:
+    """Planned speed against position of the three policies (paper Fig. 1)."""
+    import numpy as np
+
+    from planner.cost import expected_time_s
+    from planner.policies import plan
+
+    plt = _plt()
+    L, A = cfg.path.search_length_m, cfg.path.accel_mps2
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for p in ALL_POLICIES:
+        prof = plan(p, L, A)
+        t = np.linspace(0.0, prof.end_time_s, 800)
+        s, v, _ = prof.states_at(t)
+        j = expected_time_s(prof)
+        ax.plot(s, v, color=COLORS[p], lw=2, label=f"{p}  (J = {j:.3f} s, ideal return)")
+    ax.axvline(L, color="0.4", ls=":", lw=1)
+    ax.text(L, ax.get_ylim()[1] * 0.02, "  end of search interval", color="0.4", fontsize=8)
+    ax.set_xlabel("position along the path s [m]")
+    ax.set_ylabel("planned speed v [m/s]")
+    ax.set_title(f"Fig. 1: velocity profiles (L = {L:g} m, A = {A:g} m/s²)")
+    ax.set_xlim(left=0.0)
+    ax.set_ylim(bottom=0.0)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _series(mcap_path: str) -> tuple[list[float], list[float], list[float], float | None]:
+    """(t [s], measured speed [m/s], reference speed [m/s], detection time [s] or None)."""
+    from tools.mcap_read import read_mcap
+
+    c = read_mcap(mcap_path)
+    task = c.topic("/task")
+    t = [m.log_time_ns * 1e-9 for m in task]
+    v_act = [float(m.data["speed_act_mps"]) for m in task]
+    v_ref = [float(m.data["speed_ref_mps"]) for m in task]
+    edges = [m for m in c.topic("/sensor/edges") if m.data.get("active")]
+    return t, v_act, v_ref, (edges[0].log_time_ns * 1e-9 if edges else None)
+
+
+def _pick_target(
+    rows: list[tuple[Any, dict[str, Any]]], plan: CampaignPlan, L: float
+) -> int | None:
+    """The coin nearest 0.6·L for which optimal and bang-bang both found the coin."""
+    found = {(s.policy, s.target_index) for s, r in rows if r.get("found") and s.repeat == 0}
+    both = [
+        i
+        for i in range(len(plan.targets_m))
+        if ("optimal", i) in found and ("bang-bang", i) in found
+    ]
+    if not both:
+        return None
+    return min(both, key=lambda i: abs(plan.targets_m[i] - 0.6 * L))
+
+
+def fig3a_one_target(out_dir: Path, plan: CampaignPlan, index: int, path: Path) -> Path:
+    """Measured speed against time for one coin: optimal against bang-bang (paper Fig. 3a)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    specs = plan.specs(out_dir)
+    for p in ("optimal", "bang-bang"):
+        spec = next(s for s in specs if s.policy == p and s.target_index == index and s.repeat == 0)
+        t, v_act, v_ref, t_det = _series(spec.out_path)
+        ax.plot(t, v_act, color=COLORS[p], lw=2, label=f"{p}: measured")
+        ax.plot(t, v_ref, color=COLORS[p], lw=1, ls="--", alpha=0.7, label=f"{p}: reference")
+        if t_det is not None:
+            ax.axvline(t_det, color=COLORS[p], ls=":", lw=1)
+            ax.annotate(
+                "detected",
+                (t_det, 0.0),
+                color=COLORS[p],
+                fontsize=8,
+                rotation=90,
+                xytext=(3, 5),
+                textcoords="offset points",
+            )
+    ax.axhline(0.0, color="0.5", lw=0.8)
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("speed along the path [m/s]")
+    ax.set_title(f"Fig. 3a: one coin at s = {plan.targets_m[index]:.3f} m")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def fig3b_total_times(
+    rows: list[tuple[Any, dict[str, Any]]], plan: CampaignPlan, cfg: SeekerConfig, path: Path
+) -> Path:
+    """Total time against coin position with the model's curves (paper Fig. 3b)."""
+    import numpy as np
+
+    from planner.cost import total_times_s
+    from planner.policies import plan as plan_profile
+
+    plt = _plt()
+    L, A = cfg.path.search_length_m, cfg.path.accel_mps2
+    ret, radius = model_for(cfg)
+    z = np.linspace(0.0, L, 201)
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for p in plan.policies:
+        prof = plan_profile(p, L, A)
+        color = COLORS.get(p, "k")
+        ax.plot(z, total_times_s(prof, z, ret, radius), color=color, lw=1.5, label=f"{p}: model")
+        ax.plot(
+            z,
+            total_times_s(prof, z),
+            color=color,
+            lw=0.8,
+            ls="--",
+            alpha=0.6,
+            label=f"{p}: ideal return, r = 0",
+        )
+        per_target: dict[int, list[float]] = {}
+        for s, r in rows:
+            if s.policy == p and r.get("found") and isinstance(r.get("total_time_s"), int | float):
+                per_target.setdefault(s.target_index, []).append(float(r["total_time_s"]))
+        if not per_target:
+            continue
+        xs = [plan.targets_m[i] for i in sorted(per_target)]
+        means = [sum(v) / len(v) for _, v in sorted(per_target.items())]
+        errs = [
+            (math.sqrt(sum((x - m) ** 2 for x in v) / (len(v) - 1) / len(v)) if len(v) > 1 else 0.0)
+            for m, (_, v) in zip(means, sorted(per_target.items()), strict=True)
+        ]
+        ax.errorbar(
+            xs,
+            means,
+            yerr=errs,
+            fmt="o",
+            ms=4,
+            color=COLORS.get(p, "k"),
+            capsize=2,
+            label=f"{p}: measured (mean of {plan.repeats})",
+        )
+    ax.set_xlabel("coin position along the search interval [m]")
+    ax.set_ylabel("total time: detect + return to rest [s]")
+    ax.set_title("Fig. 3b: total time against target position")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _f(x: Any, digits: int = 3) -> str:
+    return f"{x:.{digits}f}" if isinstance(x, int | float) and math.isfinite(x) else "–"
+
+
+def _pct(x: Any) -> str:
+    return f"{(x - 1) * 100:+.1f} %" if isinstance(x, int | float) and math.isfinite(x) else "–"
+
+
+def results_table(summary: dict[str, Any]) -> str:
+    """Markdown: measured against theory, ratios next to the paper's."""
+    setup = summary["setup"]
+    pol = summary["policies"]
+    lines = [
+        "| policy | trials found | measured mean ± SE [s] | model, same coins [s] | "
+        "model expected [s] | ideal-return theory [s] | ratio to optimal ± SE | model ratio | "
+        "ideal ratio | paper |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, e in pol.items():
+        ratio = e.get("ratio_to_optimal")
+        paper = e.get("paper_ratio_to_optimal")
+        lines.append(
+            f"| {name} | {e['n_found']}/{e['n_trials']} | {_f(e['mean_total_time_s'])} ± "
+            f"{_f(e['sem_total_time_s'])} | {_f(e['model_mean_at_targets_s'])} | "
+            f"{_f(e['model_expected_time_s'])} | {_f(e['ideal_expected_time_s'])} | "
+            f"{_f(ratio)} ± {_f(e.get('ratio_sem'))} ({_pct(ratio)}) | "
+            f"{_f(e.get('model_ratio_to_optimal'))} ({_pct(e.get('model_ratio_to_optimal'))}) | "
+            f"{_f(e.get('ideal_ratio_to_optimal'))} | "
+            f"{_f(paper)} ({_pct(paper) if paper is not None else '–'}) |"
+        )
+    rm = setup["return_model"]
+    notes = [
+        "",
+        f"Setup: search interval L = {setup['search_length_m']:g} m, "
+        f"A = {setup['accel_mps2']:g} m/s², detection offset "
+        f"{setup['sensing_radius_m'] * 1000:g} mm; the model uses the controller's "
+        f"return (Ruckig, v ≤ {rm['speed_mps']:g} m/s, a ≤ {rm['accel_mps2']:g} m/s², "
+        f"j ≤ {rm['jerk_mps3']:g} m/s³).",
+        "\"model, same coins\" averages the model's total time over the campaign's coin positions; "
+        '"model expected" is its expectation over a uniform coin; "ideal-return theory" is the '
+        "paper's J (infinite jerk, no sensing radius), whose ratios are the paper's "
+        "+14.6 % and +41.4 %.",
+        "The ratio's standard error is paired by coin (every policy searched the same coins).",
+    ]
+    return "\n".join(lines + notes) + "\n"
+
+
+def make_report(out_dir: str | Path, *, target_index: int | None = None) -> ReportOutcome:
+    """Write DIR/report/ (see the module docstring) and return what was written."""
+    out = Path(out_dir)
+    plan = load_plan(out)
+    cfg = load_config(plan.config_path)
+    rows = load_results(out, plan)
+    if not rows:
+        raise CampaignError(
+            f"{out} has no finished trials yet; run `seeker campaign --out {out}` first"
+        )
+    if target_index is not None and not 0 <= target_index < len(plan.targets_m):
+        from drivers.errors import ConfigError
+
+        raise ConfigError("--target", target_index, f"a coin index 0..{len(plan.targets_m) - 1}")
+    rep = out / "report"
+    rep.mkdir(exist_ok=True)
+    result = ReportOutcome()
+    result.figures.append(fig1_profiles(cfg, rep / "fig1_velocity_profiles.png"))
+    index = (
+        target_index
+        if target_index is not None
+        else _pick_target(rows, plan, cfg.path.search_length_m)
+    )
+    if index is not None and {"optimal", "bang-bang"} <= set(plan.policies):
+        result.figures.append(
+            fig3a_one_target(out, plan, index, rep / "fig3a_velocity_one_target.png")
+        )
+        result.fig3a_target_index = index
+    result.figures.append(
+        fig3b_total_times(rows, plan, cfg, rep / "fig3b_total_time_vs_target.png")
+    )
+    summary = summarise(rows, plan, cfg)
+    result.table_md = results_table(summary)
+    md = [
+        "# Paper reproduction: optimal linear search with dynamics",
+        "",
+        f"Campaign: {len(plan.policies)} policies × {len(plan.targets_m)} coins × {plan.repeats} "
+        f"repeats ({'grid' if plan.grid else f'uniform random, seed {plan.seed}'}).",
+        "",
+        result.table_md,
+        "",
+        *[f"![{f.stem}]({f.name})" for f in result.figures],
+        "",
+    ]
+    result.results_md = rep / "results.md"
+    result.results_md.write_text("\n".join(md))
+    return result

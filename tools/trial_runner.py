@@ -1,0 +1,395 @@
+"""One complete trial: simulator (when none is given), coin placement, controller, result.
+
+:func:`run_trial` composes the layers: it validates and plans the trial
+(:func:`control.trial.prepare_trial`, refusing bad input before anything moves), starts the
+embedded simulator in a subprocess on a free port when the request names no bus, places the
+coin and resets the arm to the path start through the simulation-control node (or asks the
+operator on real hardware, ``sim_control.node_id = 0``), records to MCAP when asked, runs the
+controller (:func:`control.trial.run_controller`) and reads the true final distance to the
+coin back from the simulator. The simulator subprocess is stopped on every exit path.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import canopen
+
+from control.loop import LoopOutcome, Pacing
+from control.safety import StopReason
+from control.telemetry import LogLevel, TelemetrySink
+from control.trial import TrialPlan, prepare_trial, run_controller
+from drivers.bus import BusSpec, open_bus, socketcand_spec
+from drivers.config import SeekerConfig, validate
+from drivers.errors import BusError, ConfigError, DeviceError
+from drivers.robot import load_robot
+
+#: how long the embedded simulator may take to print its ready line [s]
+SIM_START_TIMEOUT_S = 60.0
+
+Prompt = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class TrialRequest:
+    """What to run.
+
+    bus: None starts an embedded simulator subprocess on a free port (stopped afterwards).
+    out_path: MCAP file to record, or None. seed: passed to the embedded simulator.
+    sim_args: extra command-line arguments for the embedded simulator (fault tests).
+    """
+
+    policy: str
+    coin_s_m: float
+    pace: Pacing = Pacing.LOCKSTEP
+    config: SeekerConfig = field(default_factory=SeekerConfig)
+    bus: BusSpec | None = None
+    out_path: str | None = None
+    dry_run: bool = False
+    seed: int = 0
+    sim_args: tuple[str, ...] = ()
+
+
+@dataclass
+class TrialResult:
+    """The outcome of one trial (``to_json_dict`` is ``seeker trial --json``)."""
+
+    policy: str
+    coin_s_m: float
+    pace: str
+    found: bool
+    detect_time_s: float | None
+    total_time_s: float
+    predicted_total_time_s: float
+    predicted_detect_time_s: float
+    final_error_m: float | None
+    coin_estimate_m: float | None
+    max_tracking_error_m: float
+    cycles: int
+    deadline_misses: int
+    stop_reason: StopReason
+    stop_message: str
+    runout_m: float
+    stats_us: dict[str, float]
+    rt_features: tuple[str, ...]
+    dry_run: bool
+    recorder_dropped: int = 0
+    outcome: LoopOutcome | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def exit_code(self) -> int:
+        return self.stop_reason.exit_code
+
+    def to_json_dict(self) -> dict[str, Any]:
+        def num(x: float | None) -> float | None:
+            return None if x is None or not math.isfinite(x) else float(x)
+
+        return {
+            "policy": self.policy,
+            "coin_s_m": self.coin_s_m,
+            "pace": self.pace,
+            "found": self.found,
+            "detect_time_s": num(self.detect_time_s),
+            "total_time_s": num(self.total_time_s),
+            "predicted_total_time_s": num(self.predicted_total_time_s),
+            "predicted_detect_time_s": num(self.predicted_detect_time_s),
+            "final_error_m": num(self.final_error_m),
+            "coin_estimate_m": num(self.coin_estimate_m),
+            "max_tracking_error_m": num(self.max_tracking_error_m),
+            "cycles": self.cycles,
+            "deadline_misses": self.deadline_misses,
+            "stop_reason": self.stop_reason.value,
+            "stop_message": self.stop_message,
+            "runout_m": self.runout_m,
+            "dry_run": self.dry_run,
+            "recorder_dropped": self.recorder_dropped,
+            "rt_features": list(self.rt_features),
+            **{k: round(v, 3) for k, v in self.stats_us.items()},
+        }
+
+
+# --------------------------------------------------------------------------- simulator
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 nobody listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def embedded_simulator(
+    cfg: SeekerConfig,
+    config_path: str | None = None,
+    extra_args: tuple[str, ...] = (),
+    seed: int = 0,
+) -> Iterator[BusSpec]:
+    """Run ``seeker sim --port N`` in a subprocess until the context exits; yields its bus."""
+    from tools.cli import COMMANDS
+
+    port = free_port()
+    if "sim" in COMMANDS:
+        cmd = [sys.executable, "-m", "tools.cli", "sim", "--port", str(port), "--seed", str(seed)]
+        if config_path:
+            cmd += ["--config", config_path]
+        cmd += list(extra_args)
+    else:  # before `seeker sim` is registered: the same embedded simulator, started directly
+        cmd = [sys.executable, "-c", _SIM_LAUNCHER, str(port), str(seed), config_path or ""]
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parent.parent)
+    env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,
+    )
+    try:
+        _wait_ready(proc, port)
+        yield socketcand_spec(
+            "127.0.0.1", port, cfg.bus.channel, bitrate=cfg.bus.bitrate, embedded=True
+        )
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5.0)
+        for stream in (proc.stdout, proc.stderr):
+            if stream is not None:
+                stream.close()
+
+
+_SIM_LAUNCHER = """
+import signal, sys, threading
+from drivers.config import load_config
+from sim.simulator import run_embedded
+port, seed, path = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] or None
+done = threading.Event()
+signal.signal(signal.SIGTERM, lambda *a: done.set())
+signal.signal(signal.SIGINT, lambda *a: done.set())
+with run_embedded(load_config(path), "127.0.0.1", port, seed=seed):
+    print(f"simulator ready on 127.0.0.1:{port}", flush=True)
+    done.wait()
+"""
+
+
+def _wait_ready(proc: subprocess.Popen[str], port: int) -> None:
+    assert proc.stdout is not None
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    end = time.monotonic() + SIM_START_TIMEOUT_S
+    try:
+        while time.monotonic() < end:
+            if not sel.select(timeout=0.2):
+                if proc.poll() is not None:
+                    break
+                continue
+            line = proc.stdout.readline()
+            if not line:
+                break
+            if "ready" in line.lower() or "listening on" in line:
+                return
+    finally:
+        sel.close()
+    err = ""
+    if proc.poll() is not None and proc.stderr is not None:
+        err = proc.stderr.read()[-2000:]
+    raise BusError(
+        f"the embedded simulator on port {port} did not start "
+        f"(exit {proc.poll()}): {err.strip() or 'no ready line'}"
+    )
+
+
+# --------------------------------------------------------------------------- the trial
+
+
+def _stage_sim(cfg: SeekerConfig, network: canopen.Network, tp: TrialPlan) -> Any:
+    """Place the coin and reset the arm through the simulation-control node; returns the
+    client (for the final true state)."""
+    from sim.sim_control import SimControlClient
+
+    client = SimControlClient(network, cfg.sim_control.node_id)
+    client.place_coin(*tp.coin_xy_m)
+    client.reset_arm(*tp.start_q_rad)
+    return client
+
+
+def _final_error_m(network: canopen.Network, bus: can.BusABC, client: Any) -> float | None:
+    """True distance sensor axis → coin [m] from the simulator (notifier restarted briefly)."""
+    notifier = can.Notifier(bus, network.listeners, 0.1)
+    network.notifier = notifier
+    try:
+        d = float(client.true_state().coin_distance_m)
+        return d if d >= 0 else None
+    except (DeviceError, BusError):
+        return None
+    finally:
+        notifier.stop(1.0)
+        network.notifier = None
+
+
+def _prompt_operator(tp: TrialPlan, prompt: Prompt) -> None:
+    x, y = tp.coin_xy_m
+    q1, q2 = tp.start_q_rad
+    prompt(
+        f"Real hardware: place the coin at ({x:.4f}, {y:.4f}) m (path s = {tp.coin_s_m:.4f} m) "
+        f"and bring the arm to q = ({q1:.4f}, {q2:.4f}) rad; press Enter to start"
+    )
+
+
+class TeeSink:
+    """Hands every telemetry call to two sinks (both must be non-blocking)."""
+
+    def __init__(self, a: TelemetrySink, b: TelemetrySink) -> None:
+        self.a = a
+        self.b = b
+
+    def can_frame(self, ts_ns: int, arbitration_id: int, data: bytes, is_rx: bool) -> None:
+        self.a.can_frame(ts_ns, arbitration_id, data, is_rx)
+        self.b.can_frame(ts_ns, arbitration_id, data, is_rx)
+
+    def cycle(self, *args: Any) -> None:
+        self.a.cycle(*args)
+        self.b.cycle(*args)
+
+    def segments(self, ts_ns: int, phase: str, segments: list[dict[str, float]]) -> None:
+        self.a.segments(ts_ns, phase, segments)
+        self.b.segments(ts_ns, phase, segments)
+
+    def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
+        self.a.sensor_edge(ts_ns, active, device_time_us, s_ref_m)
+        self.b.sensor_edge(ts_ns, active, device_time_us, s_ref_m)
+
+    def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
+        self.a.event(ts_ns, level, text)
+        self.b.event(ts_ns, level, text)
+
+    def summary(self, ts_ns: int, result: dict[str, object]) -> None:
+        self.a.summary(ts_ns, result)
+        self.b.summary(ts_ns, result)
+
+
+def trial_meta(cfg: SeekerConfig, tp: TrialPlan, req: TrialRequest) -> dict[str, Any]:
+    """The recorder's metadata of a trial."""
+    return {
+        "policy": tp.policy,
+        "coin_s_m": tp.coin_s_m,
+        "coin_xy_m": list(tp.coin_xy_m),
+        "path_points_m": tp.path.points_m(101).tolist(),
+        "sensing_radius_m": cfg.sensor.sensing_radius_m,
+        "pace": req.pace.value,
+        "dry_run": req.dry_run,
+        "predicted_total_time_s": tp.predicted_total_time_s,
+        "profile": tp.profile.to_dict(),
+    }
+
+
+def run_trial(
+    req: TrialRequest,
+    *,
+    config_path: str | None = None,
+    prompt: Prompt | None = None,
+    sink: TelemetrySink | None = None,
+) -> TrialResult:
+    """Run one trial (see the module docstring). Raises TrialError/ConfigError for bad input
+    before anything moves, BusError/DeviceError when the bus or a device fails bring-up.
+    ``sink``: an extra telemetry sink (tests, live views); with --out both receive it all."""
+    cfg = validate(req.config)
+    robot = load_robot(cfg)
+    tp = prepare_trial(cfg, robot, req.policy, req.coin_s_m)
+    with contextlib.ExitStack() as stack:
+        spec = req.bus
+        if spec is None:
+            spec = stack.enter_context(embedded_simulator(cfg, config_path, req.sim_args, req.seed))
+        bus = open_bus(spec)
+        stack.callback(bus.shutdown)
+        network = canopen.Network(bus)
+        network.notifier = can.Notifier(bus, network.listeners, 0.1)
+        stack.callback(_stop_notifier, network)
+        client = None
+        if cfg.sim_control.node_id:
+            client = _stage_sim(cfg, network, tp)
+        elif prompt is not None:
+            _prompt_operator(tp, prompt)
+        else:
+            raise ConfigError(
+                "sim_control.node_id",
+                0,
+                "real hardware needs an operator prompt: run it from `seeker trial`",
+            )
+        recorder = None
+        if req.out_path:
+            from tools.recorder import install_signal_finaliser, open_recorder
+
+            recorder = stack.enter_context(
+                open_recorder(req.out_path, cfg, trial_meta(cfg, tp, req))
+            )
+            stack.callback(install_signal_finaliser(recorder))
+        out: TelemetrySink | None = sink
+        if recorder is not None:
+            out = recorder if sink is None else TeeSink(recorder, sink)
+        outcome = run_controller(cfg, robot, bus, tp, req.pace, out, req.dry_run, network)
+        final_error = None
+        if client is not None:
+            final_error = _final_error_m(network, bus, client)
+        result = _result(cfg, tp, req, outcome, final_error)
+        if recorder is not None:
+            recorder.summary(outcome.cycles * cfg.control.period_ns, result.to_json_dict())
+            result.recorder_dropped = int(recorder.dropped)
+        return result
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _stop_notifier(network: canopen.Network) -> None:
+    if network.notifier is not None:
+        network.notifier.stop(1.0)
+        network.notifier = None
+
+
+def _result(
+    cfg: SeekerConfig, tp: TrialPlan, req: TrialRequest, o: LoopOutcome, final_error_m: float | None
+) -> TrialResult:
+    period_s = cfg.control.period_ns / 1e9
+    found = o.reason is StopReason.COMPLETED_FOUND
+    end_cycle = o.settle_cycle if o.settle_cycle >= 0 else o.cycles
+    return TrialResult(
+        policy=tp.policy,
+        coin_s_m=tp.coin_s_m,
+        pace=req.pace.value,
+        found=found,
+        detect_time_s=o.detect_cycle * period_s if o.detect_cycle >= 0 else None,
+        total_time_s=end_cycle * period_s,
+        predicted_total_time_s=tp.predicted_total_time_s,
+        predicted_detect_time_s=tp.predicted_detect_time_s,
+        final_error_m=final_error_m,
+        coin_estimate_m=o.coin_estimate_m if o.detect_cycle >= 0 else None,
+        max_tracking_error_m=o.max_tracking_error_m,
+        cycles=o.cycles,
+        deadline_misses=o.deadline_misses,
+        stop_reason=o.reason,
+        stop_message=o.message,
+        runout_m=tp.runout_m,
+        stats_us=o.stats_us(),
+        rt_features=o.rt_features,
+        dry_run=req.dry_run,
+        outcome=o,
+    )
