@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import can
 
+from drivers.bus import open_bus, socketcand_spec
 from sim.bus_server import BusServer
 
 #: frame data: sequence number u32, low 32 bits of the sender's CLOCK_MONOTONIC [ns]
@@ -38,9 +39,9 @@ _LAYOUT = struct.Struct("<II")
 
 
 def _bus(port: int) -> can.BusABC:
-    return can.Bus(
-        interface="socketcand", channel="vcan0", host="127.0.0.1", port=port, tcp_tune=True
-    )
+    """python-can's stock socketcand client, opened the way seeker opens it (tcp_tune on;
+    the client's per-read "incomplete message" warning silenced)."""
+    return open_bus(socketcand_spec("127.0.0.1", port, "vcan0"))
 
 
 def _receiver(port: int, n: int, ready: Any, results: Any) -> None:
@@ -244,8 +245,9 @@ def markdown(results: list[Result], load_before: float, load_after: float) -> st
         "Command: `.venv/bin/python benchmarks/bench_bus.py`. "
         f"1-minute load average {load_before:.1f} before, {load_after:.1f} after.",
         "",
-        "Two stock python-can `socketcand` clients in separate processes, through "
-        "`sim.bus_server.BusServer` on 127.0.0.1 (tcp_tune on). One-way latency = receiver "
+        "Two stock python-can `socketcand` clients in separate processes (opened with "
+        "`drivers.bus.open_bus`: tcp_tune on, the client's per-read warning silenced), "
+        "through `sim.bus_server.BusServer` on 127.0.0.1. One-way latency = receiver "
         "CLOCK_MONOTONIC minus the sender's, written into the frame.",
         "",
         "| run | sent | received | lost | dup | reordered | frames/s "

@@ -132,34 +132,27 @@ def synthetic_loop(sink: TelemetrySink, seconds: float) -> dict[str, float]:
 
 
 def real_trials(tmp: Path, repeats: int) -> dict[str, Any]:
+    """Pairs of trials without and with recording, lockstep and realtime, interleaved."""
     from control.loop import Pacing
     from tools.trial_runner import TrialRequest, run_trial
 
     out: dict[str, Any] = {}
-    for label, rec in (("without recording", False), ("with recording", True)):
-        rows = []
+    for pace in (Pacing.LOCKSTEP, Pacing.REALTIME):
         for i in range(repeats):
-            path = str(tmp / f"rt_{label[:4]}_{i}.mcap") if rec else None
-            r = run_trial(
-                TrialRequest(
-                    "optimal", 0.3, pace=Pacing.REALTIME, config=CFG, out_path=path, seed=i
-                )
-            ).to_json_dict()
-            rows.append(r)
-        out[label] = rows
-    lock = run_trial(
-        TrialRequest(
-            "certainty-equivalence",
-            0.45,
-            pace=Pacing.LOCKSTEP,
-            config=CFG,
-            out_path=str(tmp / "lock.mcap"),
-        )
-    ).to_json_dict()
-    out["bytes_per_sim_s"] = (tmp / "lock.mcap").stat().st_size / (
-        lock["cycles"] * CFG.control.period_ns * 1e-9
-    )
-    out["lockstep_dropped"] = lock.get("recorder_dropped")
+            for rec in (False, True):
+                label = f"{pace.value}, {'with' if rec else 'without'} recording"
+                path = str(tmp / f"{pace.value}_{int(rec)}_{i}.mcap") if rec else None
+                t0 = time.perf_counter()
+                r = run_trial(
+                    TrialRequest("optimal", 0.3, pace=pace, config=CFG, out_path=path, seed=i)
+                ).to_json_dict()
+                r["wall_s"] = time.perf_counter() - t0
+                out.setdefault(label, []).append(r)
+                if rec and pace is Pacing.LOCKSTEP and r["found"]:
+                    sim_s = r["cycles"] * CFG.control.period_ns * 1e-9
+                    out.setdefault("bytes_per_sim_s", []).append(
+                        Path(path or "").stat().st_size / sim_s
+                    )
     return out
 
 
@@ -213,26 +206,21 @@ def main() -> int:
         )
         if args.real:
             real = real_trials(tmp, args.repeats)
-            for label in ("without recording", "with recording"):
-                for row in real[label]:
+            for label, rows in real.items():
+                if label == "bytes_per_sim_s":
+                    continue
+                for row in rows:
                     print(
-                        f"realtime trial {label}: compute median "
+                        f"trial {label}: compute median "
                         f"{row.get('compute_median_us', float('nan')):.0f} µs, p99 "
                         f"{row.get('compute_p99_us', float('nan')):.0f} µs; lateness p99 "
-                        f"{row.get('lateness_p99_us', float('nan')):.0f} µs; deadline misses "
-                        f"{row['deadline_misses']}/{row['cycles']} cycles, stop {row['stop_reason']}, "
+                        f"{row.get('lateness_p99_us', float('nan')):.0f} µs; misses "
+                        f"{row['deadline_misses']}/{row['cycles']} cycles; "
+                        f"{row['stop_reason']}; wall {row['wall_s']:.2f} s; "
                         f"dropped {row.get('recorder_dropped')}"
                     )
-            print(
-                f"realtime trial {label}: compute {s} deadline misses "
-                f"{row['deadline_misses']}/{row['cycles']}, "
-                f"dropped {row.get('recorder_dropped')}"
-            )
-            print(
-                f"real lockstep trial MCAP: {real['bytes_per_sim_s'] / 1024:.0f} KiB "
-                "per simulated second, "
-                f"dropped {real['lockstep_dropped']}"
-            )
+            for b in real.get("bytes_per_sim_s", []):
+                print(f"real lockstep trial MCAP: {b / 1024:.0f} KiB per simulated second")
             for w in (1, 2):
                 print(
                     f"campaign: {campaign_rate(tmp, w, args.targets):.1f} trials/minute "

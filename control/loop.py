@@ -264,6 +264,7 @@ class ControlLoop:
         self.compute_ns = np.zeros(self.max_cycles, dtype=np.int64)
         self.lateness_ns = np.zeros(self.max_cycles, dtype=np.int64)
         self._lockstep_timeout_s = c.lockstep_timeout_ms / 1000.0
+        self._partial_timeout_s = c.lockstep_partial_timeout_ms / 1000.0
         self._collect_ns = int(c.period_ns * c.realtime_collect_fraction)
         self._spin_ns = c.spin_ns
         self._settle_speed = c.settle_speed_mps
@@ -353,13 +354,25 @@ class ControlLoop:
                 self.safety.heartbeat(idx, cycle, now_ns)
 
     def _collect(self, cycle: int, ts_ns: int, deadline_ns: int) -> bool:
-        """Receive until both motion TPDOs are in or the deadline (monotonic ns) passes."""
+        """Receive until both motion TPDOs are in or the deadline (monotonic ns) passes.
+
+        Lockstep has no deadline: it waits up to control.lockstep_timeout_ms while the bus is
+        quiet (a stalled simulator is not a silent drive), but only
+        control.lockstep_partial_timeout_ms for the second drive once the first answered."""
         got = [False, False]
         bus = self.bus
         lockstep = self.pacing is Pacing.LOCKSTEP
+        partial_end = 0.0
         while not (got[0] and got[1]):
             if lockstep:
-                timeout = self._lockstep_timeout_s
+                if got[0] or got[1]:
+                    if partial_end == 0.0:
+                        partial_end = time.monotonic() + self._partial_timeout_s
+                    timeout = partial_end - time.monotonic()
+                    if timeout <= 0.0:
+                        break
+                else:
+                    timeout = self._lockstep_timeout_s
             else:
                 left = deadline_ns - time.monotonic_ns()
                 if left <= 0:

@@ -215,15 +215,15 @@ def run_controller(
     out_sink: TelemetrySink = sink if sink is not None else NullSink()
     loop = build_loop(cfg, robot, bus, tp, pacing, out_sink, dry_run)
     bring = BringUp(cfg, bus, out_sink, network)
-    try:
-        with loop.interruptible():
+    with loop.interruptible():  # also over bring-up and shutdown: a signal never cuts them short
+        try:
             bring.start(enable=not dry_run)
             loop.sensor_on = bring.sensor_on_at_start
             if loop.stop_requested:
                 raise KeyboardInterrupt
             outcome = loop.run()
-    finally:
-        bring.shutdown(quick_stop=True)
+        finally:
+            bring.shutdown(quick_stop=True)
     out_sink.event(
         outcome.cycles * cfg.control.period_ns, LogLevel.INFO, "drives disabled, NMT stopped"
     )

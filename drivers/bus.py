@@ -74,8 +74,7 @@ def python_can_config() -> dict[str, Any] | None:
     except (can.CanInterfaceNotImplementedError, ValueError, TypeError) as exc:
         raise BusError(
             "python-can's configuration (environment CAN_INTERFACE/CAN_CONFIG or ~/.canrc) "
-            f"is invalid: "
-            f"{exc}; fix it or pass -i/--interface explicitly"
+            f"is invalid: {exc}; fix it or pass -i/--interface explicitly"
         ) from None
 
 
@@ -106,6 +105,7 @@ def bus_spec_from_config(bus: BusConfig, *, use_python_can_config: bool = True) 
         pc = python_can_config()
         if pc is not None:
             kwargs = {k: v for k, v in pc.items() if k not in ("interface", "channel")}
+            kwargs.update(bus.kwargs)  # --bus-kwargs / bus.kwargs refine python-can's config
             interface = str(pc["interface"])
             if interface == SOCKETCAND:
                 kwargs["tcp_tune"] = True

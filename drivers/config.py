@@ -231,8 +231,10 @@ class ControlConfig:
     detect_offset_m: float = 0.015
     #: the controller predicts the state this many periods ahead (the CST actuation delay)
     delay_compensation_cycles: float = 1.0
-    #: lockstep: how long one cycle waits for the drives' feedback before counting it missing
-    lockstep_timeout_ms: float = 50.0
+    #: lockstep: how long one cycle waits while no drive has answered its SYNC (a stalled
+    #: simulator), and how long for the second drive once the first has answered [ms]
+    lockstep_timeout_ms: float = 300.0
+    lockstep_partial_timeout_ms: float = 10.0
     #: realtime: feedback is awaited until this fraction of the period after the deadline
     realtime_collect_fraction: float = 0.7
     #: realtime: sleep until this long before the deadline, then spin [ns]

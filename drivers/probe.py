@@ -23,6 +23,7 @@ numbers their default COB-IDs.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from enum import Enum
@@ -60,6 +61,10 @@ SDO_RX_BASE = 0x600
 #: SDO abort codes that mean "the object is not there" (not a communication problem)
 _ABSENT = (0x06020000, 0x06090011)
 _ABORT_READ_ONLY = 0x06010002
+#: SDO reads are tried this often before a node counts as not answering
+READ_ATTEMPTS = 2
+#: receive timeout of the probe's notifier thread (bounds how long stopping it takes) [s]
+NOTIFIER_RECV_S = 0.02
 _SCAN_REQUEST = b"\x40\x00\x10\x00\x00\x00\x00\x00"  # SDO upload 0x1000:00
 #: the simulator's simulation-control node id (only for the hint of an unexpected node)
 _SIM_CONTROL_NODE_ID = SimControlConfig().node_id
@@ -361,13 +366,16 @@ class _Node:
         network.add_node(self.remote)
 
     def read(self, index: int, sub: int, signed: bool = False) -> int | _SdoFailure:
-        try:
-            data = self.remote.sdo.upload(index, sub)
-        except SdoAbortedError as exc:
-            return _SdoFailure(exc.code)
-        except SdoCommunicationError:
-            return _SdoFailure(None)
-        return int.from_bytes(data, "little", signed=signed)
+        """The value of index:sub, or why not; a lost answer is asked for once more."""
+        for _ in range(READ_ATTEMPTS):
+            try:
+                data = self.remote.sdo.upload(index, sub)
+            except SdoAbortedError as exc:
+                return _SdoFailure(exc.code)
+            except SdoCommunicationError:
+                continue
+            return int.from_bytes(data, "little", signed=signed)
+        return _SdoFailure(None)
 
     def write(
         self, index: int, sub: int, value: int, size: int, signed: bool = False
@@ -582,6 +590,15 @@ class _Checker:
                     f"{drive.max_torque_permille} ‰",
                 )
         self.check_encoder(exp, drive)
+        counts = self.read("position", Obj.POSITION_ACTUAL, 0, required=False, signed=True)
+        if counts is not None:
+            from drivers.robot import joint_rad_from_counts  # Pinocchio: only when needed
+
+            q_rad = joint_rad_from_counts(drive, counts)
+            self.report.readings["position"] = (
+                f"{counts} counts = {q_rad:+.4f} rad ({math.degrees(q_rad):+.2f}°) with the "
+                "configured encoder, direction and offset"
+            )
         return writable
 
     def check_encoder(self, exp: ExpectedNode, drive: DriveConfig) -> None:
@@ -962,9 +979,11 @@ def probe(
     Raises BusError when the bus fails; every mismatch is a finding, not an exception.
     """
     network = canopen.Network(bus)
+    # own notifier with a short receive timeout: stop() below must really end its thread, or
+    # it would steal frames from whoever reads the bus next (bring-up, the control loop)
     try:
-        network.connect()
-    except can.CanError as exc:
+        network.notifier = can.Notifier(bus, network.listeners, NOTIFIER_RECV_S)
+    except (can.CanError, ValueError) as exc:
         raise BusError(f"cannot listen on the bus: {exc}") from exc
     try:
         disc = _scan(bus, network, _listen_s(cfg) if listen_s is None else listen_s)
@@ -981,8 +1000,7 @@ def probe(
     except can.CanError as exc:
         raise BusError(f"the bus failed during the probe: {exc}") from exc
     finally:
-        if network.notifier is not None:
-            network.notifier.stop(1.0)
+        network.notifier.stop(1.0 + 10 * NOTIFIER_RECV_S)
         for node_id in list(network.nodes):
             del network[node_id]
     budget = budget_from_config(cfg)

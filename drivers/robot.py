@@ -24,7 +24,6 @@ The unit conversions are plain arithmetic (no allocation) and safe inside the 1 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
@@ -233,14 +232,6 @@ def _scale_inertia(inertia: pin.Inertia, scale: float) -> pin.Inertia:
     return pin.Inertia(inertia.mass * scale, inertia.lever.copy(), inertia.inertia * scale)
 
 
-def _urdf_path(cfg: SeekerConfig) -> Path:
-    # The packaged file next to this module: importlib.resources (SeekerConfig.urdf_path)
-    # fails when the editable install registered ``drivers`` as a namespace package.
-    if not cfg.arm.urdf:
-        return Path(__file__).resolve().parent / "data" / "seeker_arm.urdf"
-    return Path(cfg.urdf_path())
-
-
 def load_robot(cfg: SeekerConfig, *, mass_scale: float = 1.0, friction_scale: float = 1.0) -> Robot:
     """Load the arm of ``cfg`` (URDF + rotor inertia), optionally perturbed.
 
@@ -254,7 +245,7 @@ def load_robot(cfg: SeekerConfig, *, mass_scale: float = 1.0, friction_scale: fl
         raise ConfigError(
             "friction_scale", friction_scale, "a non-negative finite factor (1 = nominal)"
         )
-    path = _urdf_path(cfg)
+    path = cfg.urdf_path()
     if not path.is_file():
         raise ConfigError("arm.urdf", str(path), "an existing URDF file")
     try:

@@ -10,9 +10,11 @@ callable v_max(s). One concept per module:
 - :mod:`planner.density`    Density, uniform(), load_csv()
 - :mod:`planner.optimizer`  optimize(), Grid: dynamic programming over (s, v²)
 - :mod:`planner.runout`     runout_m(): path needed past the interval
+- :mod:`planner.solve`      solve(), Solver: closed form where optimal, the optimizer elsewhere
 - :mod:`planner.paths`      Path, LinePath, fillet_polyline(), raster()/RasterPath,
                             speed_limit_mps() (curvature limit)
-- :mod:`planner.path_returns` StraightReturn, PathReturn: along the path or straight across
+- :mod:`planner.path_returns` StraightReturn, PathReturn (along the path or straight across),
+                            StraightStreamer (online two-axis return)
 - :mod:`planner.path_plan`  plan_path(): optimum on a path and the naive baseline
 - :mod:`planner.errors`     PlanningError, InfeasibleError
 """

@@ -7,17 +7,23 @@ It minimises the additive cost of ERRATA.md, generalised to a sensing radius r [
 where s is the position of the sensor along the path, G and g the target distribution and
 density, and R the return time from the state (v, a) at detection to rest at the target r
 ahead (the constant is the return cost of targets within r of the start). The searched
-range [0, L − r] is cut into ``steps`` equal steps of length h; on each step the
-acceleration is constant, so w = v² is linear in s and ``|Δw| <= 2·A·h`` is the acceleration
-bound. w lives on a grid of spacing δ = 2·A·h / ``accel_levels`` (so full acceleration and
-full braking are exact grid moves), capped by v_max(s)². The step cost is integrated in
-time with two Gauss nodes, exact for the uniform density and the ideal return (the
+range [0, L − r] is cut into about ``steps`` steps of length h (equal, except that a speed
+limit with ``breakpoints_m``, such as a path's curvature limit, gets a node on every
+breakpoint); on each step the acceleration is constant, so w = v² is linear in s and
+``|Δw| <= 2·A·h`` is the acceleration bound. w lives on one grid: multiples of
+δ = 2·A·h / ``accel_levels`` for the dominant step length h (so full acceleration and full
+braking are exact moves there), plus every distinct speed-limit level v_max² (so the
+profile can run at a limit rather than one level below it). The step cost is integrated
+in time with two Gauss nodes, exact for the uniform density and the ideal return (the
 integrand is then quadratic in t), so on the paper's problem the only error left is the
-grid's, which the benchmark measures.
+grid's, which the benchmark measures (1.2e-6 relative at the default grid).
 
-The return R enters through a table over (v, a): the ideal return in closed form, any
-other model (Ruckig) sampled once per solve on ``return_table_speeds`` speeds for each of
-the grid's accelerations. After the searched range the profile stops at −A (its runout).
+The return R enters through the closed form (ideal return) or a table over (a, v) built
+once per solve (any other model, e.g. Ruckig: its time depends on the acceleration at
+detection too). After the searched range the profile stops at −A (its runout). On the
+paper's singular arc (u = −A/(2a) ≈ −0.207·A) the optimal moves alternate between
+neighbouring grid moves: the acceleration chatters between −0.1·A and −0.3·A (one or two
+A/accel_levels from −A/(2a)) while the speed follows the closed form to within 2 %.
 """
 
 from __future__ import annotations

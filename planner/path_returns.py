@@ -22,11 +22,11 @@ from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
-from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
+from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError, Trajectory
 
 from planner.errors import PlanningError
 from planner.paths import Path
-from planner.returns import RuckigReturn
+from planner.returns import RuckigReturn, StreamStatus
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -154,3 +154,81 @@ class PathReturn:
     def max_position_m(self, s_m: float, v_mps: float, a_mps2: float, target_m: float) -> float:
         """Furthest arc length of the along-path return (a straight return leaves the path)."""
         return self.along.max_position_m(s_m, v_mps, a_mps2, target_m)
+
+
+class StraightStreamer:
+    """Online form of :class:`StraightReturn` for a cyclic loop with period period_s [s].
+
+    Like :class:`~planner.returns.ReturnStreamer`, in two axes: everything allocated here,
+    ``start`` once per detection, ``step`` never raises (errors end the move and show in
+    :attr:`status`), ``duration_s`` equals :meth:`StraightReturn.time_s` for the same state.
+    """
+
+    def __init__(self, limits: StraightReturn, period_s: float) -> None:
+        if not (math.isfinite(period_s) and period_s > 0):
+            raise PlanningError(f"control period {period_s!r} s must be positive, e.g. 0.001")
+        self.limits = limits
+        self.period_s = float(period_s)
+        self._otg = Ruckig(2, self.period_s)
+        self._inp = InputParameter(2)
+        k = 1.0 / math.sqrt(2.0)
+        self._inp.max_velocity = [limits.speed_mps * k] * 2
+        self._inp.max_acceleration = [limits.accel_mps2 * k] * 2
+        self._inp.max_jerk = [limits.jerk_mps3 * k] * 2
+        self._inp.target_velocity = [0.0, 0.0]
+        self._inp.target_acceleration = [0.0, 0.0]
+        self._out = OutputParameter(2)
+        self._traj = Trajectory(2)
+        self._done = True
+        self.status = StreamStatus.IDLE
+
+    def start(
+        self,
+        p_m: tuple[float, float],
+        v_mps: tuple[float, float],
+        a_mps2: tuple[float, float],
+        target_m: tuple[float, float],
+    ) -> None:
+        """Plan the move from the task-space state (x, y pairs) to rest at target_m [m]."""
+        values = (*p_m, *v_mps, *a_mps2, *target_m)
+        ok = all(math.isfinite(x) for x in values)
+        if ok:
+            inp = self._inp
+            inp.current_position = list(p_m)
+            inp.current_velocity = list(v_mps)
+            inp.current_acceleration = list(a_mps2)
+            inp.target_position = list(target_m)
+            self._otg.reset()
+            try:
+                result = self._otg.calculate(inp, self._traj)
+            except RuckigError:
+                result = Result.ErrorInvalidInput
+            ok = result in (Result.Working, Result.Finished)
+        self.status = StreamStatus.WORKING if ok else StreamStatus.ERROR
+        self._done = not ok
+
+    @property
+    def duration_s(self) -> float:
+        if self.status in (StreamStatus.IDLE, StreamStatus.ERROR):
+            return math.nan
+        return float(self._traj.duration)
+
+    def step(self, out_p: FloatArray, out_v: FloatArray, out_a: FloatArray) -> bool:
+        """Write position, velocity, acceleration (x, y) one period later; True at the end."""
+        inp = self._inp
+        if not self._done:
+            o = self._out
+            result = self._otg.update(inp, o)
+            if result == Result.Working or result == Result.Finished:
+                o.pass_to_input(inp)
+                if result == Result.Finished:
+                    self._done = True
+                    self.status = StreamStatus.FINISHED
+            else:
+                self._done = True
+                self.status = StreamStatus.ERROR
+        p, v, a = inp.current_position, inp.current_velocity, inp.current_acceleration
+        out_p[0], out_p[1] = p[0], p[1]
+        out_v[0], out_v[1] = v[0], v[1]
+        out_a[0], out_a[1] = a[0], a[1]
+        return self._done

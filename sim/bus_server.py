@@ -644,16 +644,18 @@ class BusServer:
         self._bits_worst += WORST_BITS[ext][n]
         self._bits_nominal += NOMINAL_BITS[ext][n]
         origin = frame.origin
-        line = format_frame(frame.arbitration_id, ext, frame.data, frame.timestamp_s)
+        line = b""
         limit = self.max_backlog_bytes
         for client in list(self._clients.values()):
             if client is origin or client.state is not ClientState.RAW:
                 continue
+            if not line:
+                line = format_frame(frame.arbitration_id, ext, frame.data, frame.timestamp_s)
             client.out += line
             if len(client.out) > limit:
                 self._close_client(client, f"not reading: backlog above {limit} bytes")
         ports = self._ports
-        if not ports:
+        if not any(p is not origin and p.on_frame is not None for p in ports):
             return
         msg = can.Message(
             timestamp=frame.timestamp_s,

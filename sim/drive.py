@@ -65,6 +65,8 @@ log = logging.getLogger(__name__)
 EMCY_OVERSPEED = 0x8400
 #: a joint slower than this has stopped (end of a quick stop) [rad/s]
 _STOPPED_RAD_S = 0.01
+#: CiA 402 position encoder resolution (sub 1 increments, sub 2 motor revolutions)
+_OBJ_ENCODER_RESOLUTION = 0x608F
 #: 0x6502 bit of cyclic synchronous torque mode
 _SUPPORTS_CST = 1 << 9
 
@@ -186,6 +188,9 @@ class SimDrive(SimNode):
         self.store(Obj.RATED_TORQUE, 0, round(self.cfg.rated_torque_nm * 1000.0))
         self.store(Obj.MAX_TORQUE, 0, self.cfg.max_torque_permille)
         self.store(Obj.SUPPORTED_DRIVE_MODES, 0, _SUPPORTS_CST)
+        # position encoder resolution (increments per motor revolution), when the EDS has it
+        self.store(_OBJ_ENCODER_RESOLUTION, 1, self.cfg.encoder_counts_per_rev)
+        self.store(_OBJ_ENCODER_RESOLUTION, 2, 1)
         # transition 1 (automatic): the drive is ready once its self-test is done
         self.state = next_state(self.state, 0, 0)
 

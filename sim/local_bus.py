@@ -17,7 +17,8 @@ from sim.bus_server import LocalPort
 
 
 class LocalBus(can.BusABC):
-    """python-can bus over a LocalPort of an embedded BusServer."""
+    """python-can bus over a LocalPort of an embedded BusServer (it takes over the port's
+    ``on_frame``: received frames queue up for :meth:`recv`)."""
 
     def __init__(
         self,
@@ -50,7 +51,9 @@ class LocalBus(can.BusABC):
             return None, False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Put ``msg`` on the bus (never blocks)."""
+        """Put ``msg`` on the bus (never blocks; CanOperationError once the port is closed)."""
+        if self._port.closed:
+            raise can.CanOperationError(f"local port {self._port.name!r} is closed")
         self._port.send(msg)
         if self._receive_own:
             self._queue.put(

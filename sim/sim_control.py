@@ -37,7 +37,6 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Protocol
 
 import can
@@ -46,6 +45,7 @@ from canopen.objectdictionary import ObjectDictionary
 
 from drivers.config import SimControlConfig
 from drivers.errors import DeviceError
+from drivers.sdo import eds_path
 from sim.node import SendFn, SimNode
 
 OBJ_COIN = 0x2001
@@ -59,7 +59,7 @@ OBJ_TRUE_STATE_PACKED = 0x2011
 TRUE_STATE_LAYOUT = struct.Struct("<7fQBII")
 
 #: the packaged EDS of this node
-EDS_PATH = str(Path(__file__).resolve().parents[1] / "drivers" / "data" / "seeker_simctl.eds")
+EDS_PATH = str(eds_path("simctl"))
 
 _ABORT_DEVICE_STATE = 0x08000022
 #: SDO request retries of the client (a frame-drop fault may swallow requests or answers)

@@ -26,7 +26,6 @@ import math
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 from types import TracebackType
 
 import can
@@ -36,6 +35,7 @@ from drivers.config import SeekerConfig, validate
 from drivers.errors import BusError, FrameError, TrialError
 from drivers.nmt import HEARTBEAT_BASE, NMT_COB_ID, decode_nmt
 from drivers.robot import Robot, load_robot
+from drivers.sdo import eds_path as _eds_file
 from sim.arm import ArmSim
 from sim.bus_server import BusServer
 from sim.drive import DriveFault, SimDrive
@@ -45,7 +45,6 @@ from sim.sim_control import SimControlNode, TrueState
 
 log = logging.getLogger(__name__)
 
-_DATA = Path(__file__).resolve().parents[1] / "drivers" / "data"
 _SDO_RX = 0x600
 #: wall-clock housekeeping period (heartbeats when idle, communication-loss watchdog) [s]
 TICK_S = 0.01
@@ -55,8 +54,8 @@ BusFaultsFn = Callable[[float, float, float], None]
 
 
 def eds_path(device: str) -> str:
-    """The packaged EDS of a simulated device ("shoulder", "elbow", "sensor", "simctl")."""
-    return str(_DATA / f"seeker_{device}.eds")
+    """The packaged EDS of a simulated device as the str canopen wants (drivers.sdo.eds_path)."""
+    return str(_eds_file(device))
 
 
 class Simulator:

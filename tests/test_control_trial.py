@@ -260,9 +260,10 @@ def test_ctrl_c_mid_trial_is_a_controlled_stop(sim_bus: BusSpec) -> None:
             port,
         )
         deadline = time.monotonic() + 60
-        # passively count SYNCs of the loop (no SDO: the trial itself talks to sim control)
+        # passively count the loop's torque RPDOs (no SDO: the trial talks to sim control)
+        torque_cob = CFG.drives[0].rpdo_torque.cob_id  # type: ignore[union-attr]
         while time.monotonic() < deadline:
-            if sum(1 for cob, _ in list(log.frames) if cob == CFG.control.sync_cob_id) > 600:
+            if sum(1 for cob, _ in list(log.frames) if cob == torque_cob) > 400:
                 break
             time.sleep(0.01)
         p.send_signal(signal.SIGINT)
@@ -271,8 +272,6 @@ def test_ctrl_c_mid_trial_is_a_controlled_stop(sim_bus: BusSpec) -> None:
         notifier.stop()
         bus.shutdown()
     assert p.returncode == 130, err
-    import collections
-    print(collections.Counter(c for c, _ in log.frames).most_common(20))
     assert out.strip(), err
     d = json.loads(out)
     assert d["stop_reason"] == "interrupted" and d["found"] is False

@@ -64,6 +64,7 @@ def drive_objects(d: DriveConfig) -> Objects:
         (0x1018, 2): (_u(d.identity.product_code, 4), False),
         (0x1018, 3): (_u(d.identity.revision, 4), False),
         (0x6060, 0): (_u(0, 1), True),
+        (0x6064, 0): (_u(-(d.encoder_counts_per_rev // 4), 4, signed=True), False),
         (0x6072, 0): (_u(d.max_torque_permille, 2), True),
         (0x6076, 0): (_u(round(d.rated_torque_nm * 1000), 4), False),
         (0x6502, 0): (_u(CST_SUPPORTED_BIT | 0x80, 4), False),
@@ -248,6 +249,7 @@ def test_conforming_devices_are_ok(nodes: list[FakeNode]) -> None:
     assert [n.node_id for n in report.nodes if n.found] == [1, 2, 3]
     assert report.nodes[0].readings["encoder"] == "1048576 counts/rev"
     assert "CST yes" in report.nodes[0].readings["supported modes"]
+    assert report.nodes[1].readings["position"].startswith("-262144 counts = -1.5708 rad (-90.00°)")
     assert report.budget.fits
     # read-only: no NMT command was sent
     assert all(not n.nmt_commands for n in nodes)

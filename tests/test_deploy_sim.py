@@ -56,7 +56,9 @@ def with_drive(cfg: SeekerConfig, index: int, drive: DriveConfig) -> SeekerConfi
 
 
 def test_default_simulator_matches_the_default_configuration() -> None:
-    report = run_probe(DEFAULT)
+    with simulated(DEFAULT) as (emb, bus):
+        report = probe(bus, DEFAULT, listen_s=0.25, timeout_s=1.0)
+        true_q = emb.simulator.true_state().q_rad
     assert report.ok, [f.message for f in report.findings]
     assert [(n.node_id, n.found) for n in report.nodes] == [
         (1, True),
@@ -66,6 +68,10 @@ def test_default_simulator_matches_the_default_configuration() -> None:
     ]
     assert report.nodes[0].readings["rated torque"] == "6.000 N·m"
     assert report.nodes[1].readings["TPDO1"] == "0x182 type 1 [6064:00/32, 606C:00/32]"
+    # the position read back, converted with the configured encoder: the arm's true angles
+    for node, q in zip(report.nodes[:2], true_q, strict=True):
+        rad = float(node.readings["position"].split(" = ")[1].split(" rad")[0])
+        assert rad == pytest.approx(q, abs=1e-4)
 
 
 def test_real_hardware_has_no_simulation_control_node() -> None:
@@ -120,21 +126,23 @@ def test_silenced_node_is_missing() -> None:
     )
 
 
-def test_wrong_pdo_mapping_and_read_only_mapping_on_write() -> None:
+def test_wrong_pdo_mapping_is_found_and_write_fixes_it() -> None:
     d = DEFAULT.drives[0]
     assert d.tpdo_status is not None
     status = PdoConfig(d.tpdo_status.cob_id, 2, ((0x6041, 0, 16), (0x603F, 0, 16)))
     hw = with_drive(DEFAULT, 0, replace(d, tpdo_status=status))
-    report = run_probe(hw)
+    with simulated(hw) as (emb, bus):
+        report = probe(bus, DEFAULT, listen_s=0.25, timeout_s=1.0)
+        written = probe(bus, DEFAULT, listen_s=0.25, timeout_s=1.0, write=True)
+        again = probe(bus, DEFAULT, listen_s=0.25, timeout_s=1.0)
+        stored = [int(emb.simulator.drives[0].stored(0x1A01, sub)) for sub in (0, 1, 2)]
     assert list(errors(report)) == [FindingKind.PDO_MAPPING_MISMATCH]
     (f,) = [f for f in report.findings if f.kind is FindingKind.PDO_MAPPING_MISMATCH]
     assert f.node_id == 1 and "TPDO2 (tpdo_status)" in f.message
     assert (f.expected, f.actual) == ("[6041:00/16, 6077:00/16]", "[6041:00/16, 603F:00/16]")
-    written = run_probe(hw, write=True)
-    failed = errors(written)[FindingKind.WRITE_FAILED]
-    assert failed[0].startswith("node 1 (shoulder): writing TPDO2 disable 0x1801:01")
-    assert "read-only in this device" in failed[0]
-    assert FindingKind.PDO_MAPPING_MISMATCH in errors(written)  # still differs after --write
+    assert written.ok and again.ok, [x.message for x in written.findings + again.findings]
+    assert "node 1 (shoulder): 0x1A01:02 = 0x60770010 (TPDO2 entry 2)" in written.wrote
+    assert stored == [2, 0x60410010, 0x60770010]
 
 
 def test_rated_torque_mismatch() -> None:

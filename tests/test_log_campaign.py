@@ -114,6 +114,14 @@ def failing_trial(spec: TrialSpec) -> dict[str, Any]:
     return fake_trial(spec)
 
 
+def interrupted_trial(spec: TrialSpec) -> dict[str, Any]:
+    """fake_trial, except that target 0 ends as a trial stopped by Ctrl-C."""
+    result = fake_trial(spec)
+    if spec.target_index == 0:
+        result.update(found=False, stop_reason="interrupted")
+    return result
+
+
 def _plan(n: int = 10, repeats: int = 1, seed: int = 3, grid: bool = False) -> Any:
     return plan_campaign(POLICIES, n, repeats, seed, grid, CFG)
 
@@ -237,6 +245,15 @@ def test_a_failing_trial_is_reported_and_retried_on_resume(tmp_path: Path) -> No
     assert out.summary["policies"]["optimal"]["n_trials"] == 2
     again = run_campaign(p, tmp_path, cfg=CFG, workers=1, run_fn=fake_trial, progress=False)
     assert again.ran == 3 and not again.failed
+
+
+def test_interrupted_trials_are_not_finished_and_rerun_on_resume(tmp_path: Path) -> None:
+    p = _plan(2)
+    out = run_campaign(p, tmp_path, cfg=CFG, workers=1, run_fn=interrupted_trial, progress=False)
+    assert sorted(out.interrupted) == sorted(f"{x}/t000_r00" for x in POLICIES)
+    assert out.ran == 3
+    again = run_campaign(p, tmp_path, cfg=CFG, workers=1, run_fn=fake_trial, progress=False)
+    assert (again.ran, again.skipped) == (3, 3)
 
 
 def test_dask_executor_on_a_local_cluster(tmp_path: Path) -> None:

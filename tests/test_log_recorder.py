@@ -318,6 +318,17 @@ def test_a_full_queue_drops_and_counts_never_blocks(tmp_path: Path) -> None:
     assert stats.queue_high_water <= 16
 
 
+def test_switch_interval_is_lowered_while_open_and_restored(tmp_path: Path) -> None:
+    before = sys.getswitchinterval()
+    rec = open_recorder(
+        str(tmp_path / "s.mcap"), CFG, META, kinematics=_kin(), switch_interval_s=1e-4
+    )
+    assert sys.getswitchinterval() == pytest.approx(1e-4)
+    rec.close()
+    rec.close()
+    assert sys.getswitchinterval() == pytest.approx(before)
+
+
 def test_close_is_idempotent_and_late_calls_are_counted_not_raised(tmp_path: Path) -> None:
     rec = open_recorder(str(tmp_path / "c.mcap"), CFG, META, kinematics=_kin())
     _cycle(rec, 0)
@@ -334,6 +345,8 @@ def test_close_is_idempotent_and_late_calls_are_counted_not_raised(tmp_path: Pat
 def test_bad_options_are_refused_with_the_key_named(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="queue_capacity"):
         open_recorder(str(tmp_path / "x.mcap"), CFG, META, kinematics=_kin(), queue_capacity=1)
+    with pytest.raises(ConfigError, match="yield_every"):
+        open_recorder(str(tmp_path / "z.mcap"), CFG, META, kinematics=_kin(), yield_every=3)
     with pytest.raises(ConfigError, match="path_points_m"):
         open_recorder(str(tmp_path / "y.mcap"), CFG, {"coin_xy_m": [0, 0]}, kinematics=_kin())
     with pytest.raises(ConfigError, match="--out"):

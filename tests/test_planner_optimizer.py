@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from planner.cost import expected_time_s
 from planner.density import Density
@@ -109,3 +111,10 @@ def test_ruckig_return_optimum_beats_the_papers_profile_under_ruckig() -> None:
 def test_grid_is_validated() -> None:
     with pytest.raises(PlanningError, match="steps"):
         Grid(steps=1)
+
+
+@settings(max_examples=8, deadline=None)
+@given(st.floats(min_value=0.05, max_value=20.0), st.floats(min_value=0.1, max_value=20.0))
+def test_numeric_scaling_property(length_m: float, accel: float) -> None:
+    j = expected_time_s(optimize(length_m, accel, grid=Grid(steps=100)))
+    assert j == pytest.approx(OPTIMAL_EXPECTED_TIME * math.sqrt(length_m / accel), rel=1e-5)

@@ -5,16 +5,17 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 
 from planner.cost import expected_time_s
 from planner.density import uniform
 from planner.errors import PlanningError
 from planner.path_plan import plan_path
-from planner.path_returns import PathReturn, ReturnKind, StraightReturn
+from planner.path_returns import PathReturn, ReturnKind, StraightReturn, StraightStreamer
 from planner.paths import LinePath, raster
 from planner.policies import OPTIMAL_EXPECTED_TIME, Policy, plan
-from planner.returns import RuckigReturn
+from planner.returns import RuckigReturn, StreamStatus
 from tools.cli import main
 
 
@@ -78,3 +79,23 @@ def test_cli_plan_path_bad_input(capsys: pytest.CaptureFixture[str]) -> None:
     assert "--policy" in capsys.readouterr().err
     assert main(["plan", "--path", "polyline", "--normal-accel", "-1"]) == 2
     assert "--normal-accel" in capsys.readouterr().err
+
+
+def test_straight_streamer_agrees_with_offline_and_ends_on_target() -> None:
+    limits = StraightReturn(2.0, 2.0, 200.0)
+    state = ((0.2, 0.45), (0.4, 0.05), (0.5, -0.3), (0.19, 0.47))
+    streamer = StraightStreamer(limits, 0.001)
+    streamer.start(*state)
+    assert streamer.duration_s == pytest.approx(limits.time_s(*state), rel=1e-12)
+    p, v, a = np.zeros(2), np.zeros(2), np.zeros(2)
+    steps = 1
+    speeds = []
+    while not streamer.step(p, v, a):
+        speeds.append(float(np.hypot(*v)))
+        steps += 1
+        assert steps < 100_000
+    assert steps == math.ceil(streamer.duration_s / 0.001 - 1e-9)
+    assert p.tolist() == pytest.approx([0.19, 0.47], abs=1e-9)
+    assert max(speeds) <= 2.0
+    streamer.start((math.nan, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+    assert streamer.status == StreamStatus.ERROR and streamer.step(p, v, a)

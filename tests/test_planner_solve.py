@@ -19,17 +19,20 @@ def test_auto_picks_closed_form_on_the_paper_problem() -> None:
 
 
 @pytest.mark.parametrize(
-    ("density", "vmax", "ret", "radius"),
+    ("density", "vmax", "ret_kind", "radius"),
     [
         (Density([0, 1], [1, 2]), None, None, 0.0),
         (None, 0.4, None, 0.0),
         (None, None, None, 0.015),
-        (None, None, RuckigReturn(2.0, 1.0, 200.0), 0.0),
+        (None, None, "ruckig", 0.0),
     ],
 )
 def test_auto_goes_numeric_off_the_paper_and_does_better(
-    density: Density | None, vmax: float | None, ret: ReturnModel | None, radius: float
+    density: Density | None, vmax: float | None, ret_kind: str | None, radius: float
 ) -> None:
+    # built here, not in the parameter list: module-level Ruckig objects outlive the
+    # interpreter's nanobind teardown and it reports them as leaks
+    ret: ReturnModel | None = RuckigReturn(2.0, 1.0, 200.0) if ret_kind == "ruckig" else None
     assert not is_paper_problem(density, vmax, ret, radius)
     prof, used = solve(Policy.OPTIMAL, 1.0, 1.0, density, vmax, ret, radius)
     assert used is Solver.NUMERIC and prof.policy == "numeric"

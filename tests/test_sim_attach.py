@@ -11,7 +11,8 @@ import canopen
 import pytest
 
 from drivers.config import SeekerConfig
-from sim.simulator import Simulator, eds_path
+from drivers.sdo import eds_path
+from sim.simulator import Simulator
 
 CFG = SeekerConfig()
 
@@ -22,7 +23,7 @@ def _attached_session(sim_bus: can.BusABC, master_bus: can.BusABC) -> None:
     net = canopen.Network(master_bus)
     net.connect()
     try:
-        node = canopen.RemoteNode(CFG.drives[0].node_id, eds_path("shoulder"))
+        node = canopen.RemoteNode(CFG.drives[0].node_id, str(eds_path("shoulder")))
         net.add_node(node)
         assert node.nmt.wait_for_heartbeat(timeout=2.0) == "PRE-OPERATIONAL"
         assert node.sdo[0x1018][2].raw == CFG.drives[0].identity.product_code

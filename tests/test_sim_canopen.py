@@ -22,8 +22,9 @@ import pytest
 
 from drivers.config import SeekerConfig
 from drivers.robot import joint_rad_from_counts
+from drivers.sdo import eds_path
 from sim.sim_control import SimControlClient
-from sim.simulator import EmbeddedSimulator, eds_path, run_embedded
+from sim.simulator import EmbeddedSimulator, run_embedded
 
 CFG = SeekerConfig()
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +46,7 @@ def embedded() -> Iterator[EmbeddedSimulator]:
 def _master(port: int) -> Iterator[tuple[canopen.Network, list[canopen.BaseNode402]]]:
     net = canopen.Network(_client_bus(port))
     net.connect()
-    nodes = [canopen.BaseNode402(d.node_id, eds_path(d.name)) for d in CFG.drives]
+    nodes = [canopen.BaseNode402(d.node_id, str(eds_path(d.name))) for d in CFG.drives]
     for n in nodes:
         net.add_node(n)
     try:

@@ -343,3 +343,28 @@ def test_master_can_remap_a_tpdo_in_pre_operational() -> None:
     mark = m.mark()
     m.sync(2)
     assert [len(d) for d in m.sent(0x281, mark)] == [4]
+
+
+@pytest.mark.parametrize(
+    ("q", "dq", "code"),
+    [
+        ((0.5, 1.0), (CFG.drives[0].overspeed_rad_s + 1.0, 0.0), 0x8400),  # over-speed
+        ((0.5, CFG.arm.joint_limits_rad[1][1] + 0.01), (0.0, 0.0), 0xFF01),  # joint limit
+    ],
+)
+def test_motion_monitoring_trips_a_powered_drive(
+    q: tuple[float, float], dq: tuple[float, float], code: int
+) -> None:
+    m = Master()
+    m.enable(1, 2)
+    m.sync(2)
+    mark = m.mark()
+    m.sim.arm.reset(q, dq)
+    m.sync(2)
+    tripped = [d for d in m.sim.drives if d.state is DriveState.FAULT]
+    assert len(tripped) == 1
+    assert decode_emcy(m.sent(0x80 + tripped[0].node_id, mark)[0]).error_code == code
+    untouched = Master()
+    untouched.sim.arm.reset(q, dq)  # not enabled: nothing to protect, no fault
+    untouched.sync(2)
+    assert all(d.state is DriveState.SWITCH_ON_DISABLED for d in untouched.sim.drives)

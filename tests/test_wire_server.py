@@ -65,9 +65,11 @@ def _recv_n(bus: can.BusABC, n: int, timeout_s: float = 10.0) -> list[Frame]:
 # ----------------------------------------------------------------- separate processes
 
 
-def _peer(port: int, base: int, n: int, ready: object, go: object, results: object) -> None:
+def _peer(
+    bus_kwargs: dict[str, object], base: int, n: int, ready: object, go: object, results: object
+) -> None:
     """Child process: join the bus, send n frames, receive the other peer's n frames."""
-    bus = _socketcand(port)
+    bus = can.Bus(**bus_kwargs)  # type: ignore[arg-type]
     try:
         ready.set()  # type: ignore[attr-defined]
         go.wait(10)  # type: ignore[attr-defined]
@@ -81,33 +83,51 @@ def _peer(port: int, base: int, n: int, ready: object, go: object, results: obje
         bus.shutdown()
 
 
-def test_two_stock_clients_in_separate_processes_lose_nothing() -> None:
-    n = 3000
+def _exchange_in_two_processes(bus_kwargs: dict[str, object], n: int) -> None:
     ctx = mp.get_context("spawn")
-    with BusServer(port=0) as srv:
-        ready = [ctx.Event(), ctx.Event()]
-        go = ctx.Event()
-        results = ctx.Queue()
-        procs = [
-            ctx.Process(target=_peer, args=(srv.port, base, n, ev, go, results))
-            for base, ev in zip((0x100, 0x200), ready, strict=True)
-        ]
+    ready = [ctx.Event(), ctx.Event()]
+    go = ctx.Event()
+    results = ctx.Queue()
+    procs = [
+        ctx.Process(target=_peer, args=(bus_kwargs, base, n, ev, go, results))
+        for base, ev in zip((0x100, 0x200), ready, strict=True)
+    ]
+    for p in procs:
+        p.start()
+    try:
+        assert all(ev.wait(30) for ev in ready), "clients did not join"
+        go.set()
+        outcome = [results.get(timeout=60) for _ in procs]
+    finally:
         for p in procs:
-            p.start()
-        try:
-            assert all(ev.wait(30) for ev in ready), "clients did not join"
-            go.set()
-            outcome = [results.get(timeout=60) for _ in procs]
-        finally:
-            for p in procs:
-                p.join(10)
-                if p.is_alive():
-                    p.kill()
-        for _base, other, got, extra in outcome:
-            # same list: nothing lost, duplicated, reordered; nothing echoed or invented
-            assert got == expected_frames(other, n)
-            assert not extra
+            p.join(10)
+            if p.is_alive():
+                p.kill()
+    for _base, other, got, extra in outcome:
+        # same list: nothing lost, duplicated, reordered; nothing echoed or invented
+        assert got == expected_frames(other, n)
+        assert not extra
+
+
+def test_two_stock_socketcand_clients_in_separate_processes_lose_nothing() -> None:
+    n = 3000
+    with BusServer(port=0) as srv:
+        kwargs: dict[str, object] = {
+            "interface": "socketcand",
+            "channel": "vcan0",
+            "host": "127.0.0.1",
+            "port": srv.port,
+            "tcp_tune": True,
+        }
+        _exchange_in_two_processes(kwargs, n)
         assert srv.stats().frames_total == 2 * n
+
+
+def test_two_socketcan_vcan0_clients_in_separate_processes_lose_nothing() -> None:
+    reason = _vcan_reason()
+    if reason is not None:
+        pytest.skip(reason)
+    _exchange_in_two_processes({"interface": "socketcan", "channel": "vcan0"}, 3000)
 
 
 # ----------------------------------------------------------------- back to back, 3 buses
@@ -601,3 +621,13 @@ def test_parse_send_never_raises(tokens: list[bytes]) -> None:
     if result is not None:
         arb, ext, data = result
         assert len(data) <= 8 and arb <= (0x1FFFFFFF if ext else 0x7FF)
+
+
+def test_local_bus_after_shutdown_refuses_to_send() -> None:
+    with BusServer(port=0) as srv:
+        bus = LocalBus(srv.attach_local("x"))
+        assert srv.stats().local_ports == 1
+        bus.shutdown()
+        assert srv.stats().local_ports == 0
+        with pytest.raises(can.CanOperationError, match="closed"):
+            bus.send(can.Message(arbitration_id=1, is_extended_id=False, data=b""))

@@ -45,6 +45,8 @@ PAPER_RATIOS: dict[str, float] = {
     "certainty-equivalence": 1.414214,
 }
 DEFAULT_POLICIES: tuple[str, ...] = ("optimal", "bang-bang", "certainty-equivalence")
+#: the stop_reason of a trial stopped by Ctrl-C/SIGTERM (control.safety.StopReason.INTERRUPTED)
+INTERRUPTED = "interrupted"
 
 #: leading columns of summary.csv (further scalar result fields follow, sorted)
 CSV_COLUMNS: tuple[str, ...] = (
@@ -275,7 +277,7 @@ def _iter_local(
         except BrokenProcessPool as exc:
             raise CampaignError(
                 f"a worker process died ({exc}); finished trials are kept, re-run to resume "
-                "(scripts that start campaigns need an `if __name__ == \"__main__\":` guard)"
+                '(scripts that start campaigns need an `if __name__ == "__main__":` guard)'
             ) from None
         except BaseException:
             for f in futures:
@@ -323,6 +325,8 @@ class CampaignOutcome:
     skipped: int
     ran: int
     failed: list[tuple[str, str]] = field(default_factory=list)
+    #: trials stopped by Ctrl-C/SIGTERM: not recorded as finished, so a re-run redoes them
+    interrupted: list[str] = field(default_factory=list)
     summary: dict[str, Any] = field(default_factory=dict)
 
 
@@ -376,6 +380,9 @@ def run_campaign(
                 if result is None:
                     outcome.failed.append((spec.trial_id, error))
                     bar.write(f"trial {spec.trial_id} failed: {error}")
+                    continue
+                if result.get("stop_reason") == INTERRUPTED:
+                    outcome.interrupted.append(spec.trial_id)  # not finished: redo on resume
                     continue
                 _write_json_atomic(Path(spec.result_path), result)
                 outcome.ran += 1

@@ -96,6 +96,9 @@ def run(args: argparse.Namespace) -> int:
     )
     for trial_id, error in outcome.failed:
         print(f"  failed {trial_id}: {error}")
+    if outcome.interrupted:
+        print(f"{len(outcome.interrupted)} trials were interrupted; run the same command to resume")
+        return 130
     print(format_table(outcome.summary))
     print(f"wrote {args.out}/summary.csv and {args.out}/summary.json")
     return 1 if outcome.failed else 0

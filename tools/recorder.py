@@ -330,6 +330,8 @@ class McapRecorder:
             about this long for the GIL when the writer thread holds it (CPython's default,
             5 ms, would make a 1 kHz loop miss deadlines); None leaves it alone. The previous
             value is restored when the last recorder closes.
+        yield_every: the writer releases the GIL (``time.sleep(0)``) after every this many
+            items (a power of two; 0 = never), so that the cycle rarely waits for it.
     """
 
     def __init__(
@@ -345,11 +347,14 @@ class McapRecorder:
         tf_period_ns: int = 10_000_000,
         compress: bool = True,
         switch_interval_s: float | None = 2e-4,
+        yield_every: int = 0,
     ) -> None:
         from mcap.writer import CompressionType, Writer
 
         if queue_capacity < 16:
             raise ConfigError("queue_capacity", queue_capacity, "at least 16 items")
+        if yield_every < 0 or (yield_every & (yield_every - 1)) != 0:
+            raise ConfigError("yield_every", yield_every, "0 or a power of two (1, 2, 4, 8, ...)")
         if chunk_size_bytes < 1024:
             raise ConfigError("chunk_size_bytes", chunk_size_bytes, "at least 1024 bytes")
         if not 0 < flush_interval_s <= 10:
@@ -414,6 +419,7 @@ class McapRecorder:
             self._channels[topic] = self._writer.register_channel(topic, fx.MESSAGE_ENCODING, sid)
         self._stream.flush()
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
+        self._yield_mask = yield_every - 1 if yield_every > 0 else -1
         self._switch = switch_interval_s is not None
         if switch_interval_s is not None:
             _lower_switch_interval(switch_interval_s)
@@ -534,6 +540,8 @@ class McapRecorder:
                 self._handle(item)
                 pending = True
                 handled += 1
+                if (handled & self._yield_mask) == 0:
+                    time.sleep(0)  # a switch point: lets a waiting cycle take the GIL now
                 if (
                     handled & 0x3F
                 ) == 0 and time.monotonic() - last_flush >= self._flush_interval_s:
