@@ -1,7 +1,7 @@
 """Bus server benchmark: throughput and one-way latency between two stock python-can
 socketcand clients in separate processes, through sim.bus_server.BusServer on loopback.
 
-    .venv/bin/python benchmarks/bench_bus.py            # full run (~30 s)
+    .venv/bin/python benchmarks/bench_bus.py            # full run (~60 s)
     .venv/bin/python benchmarks/bench_bus.py --quick    # smaller counts
 
 Throughput: the sender sends N numbered 8-byte frames (paced at a target rate, or flat out);
@@ -9,7 +9,13 @@ the receiver checks that every sequence number arrives once and in order, and th
 N / (last receive - first receive). Latency: the sender writes its CLOCK_MONOTONIC send
 time [ns] into the frame; the receiver subtracts it from its own receive time (same clock,
 same machine), so the figure includes both python-can clients, TCP on loopback and the
-server.
+server. These transport runs use an unlimited bus (``arbitration=None``): 20,000 frames/s is
+far beyond what 1 Mbit/s carries (~7,400 8-byte frames/s).
+
+Load: the server with arbitration at 1 Mbit/s (the default) and, in one child process,
+eight raw socketcand clients carrying the 1 kHz control pattern of the configuration (SYNC +
+torque RPDOs from the master, TPDOs from both drives) plus a flood client at the bitrate's
+limit; every client checks that each control id arrives complete and in order.
 """
 
 from __future__ import annotations
@@ -32,7 +38,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import can
 
 from drivers.bus import open_bus, socketcand_spec
-from sim.bus_server import BusServer
+from drivers.config import SeekerConfig
+from sim.arbitration import ArbitrationSettings
+from sim.bus_server import BusServer, BusStats
+from sim.traffic import RawPeer, control_elements, send_element, sync_counter
 
 #: frame data: sequence number u32, low 32 bits of the sender's CLOCK_MONOTONIC [ns]
 _LAYOUT = struct.Struct("<II")
@@ -102,7 +111,7 @@ class Result:
 def run(label: str, n: int, rate_hz: float) -> Result:
     """Send n frames at rate_hz (0 = flat out) from one stock client to another."""
     ctx = mp.get_context("spawn")
-    with BusServer(port=0) as srv:
+    with BusServer(port=0, arbitration=None) as srv:
         ready, go, results = ctx.Event(), ctx.Event(), ctx.Queue()
         rx = ctx.Process(target=_receiver, args=(srv.port, n, ready, results))
         tx = ctx.Process(target=_sender, args=(srv.port, n, rate_hz, go))
@@ -159,11 +168,13 @@ def _controller(port: int, cycles: int, results: Any) -> None:
     results.put(cycle_ns)
 
 
-def run_lockstep(cycles: int) -> tuple[float, float, float]:
+def run_lockstep(cycles: int, arbitration: bool) -> tuple[float, float, float]:
     """Lockstep cycles through socketcand to drives attached in-process (no physics):
-    (cycles/s, median cycle µs, p99 cycle µs)."""
+    (cycles/s, median cycle µs, p99 cycle µs). With arbitration each SYNC stands for one
+    1 ms period of bus time (sim.arbitration), so lockstep is not throttled to real time."""
     ctx = mp.get_context("spawn")
-    with BusServer(port=0) as srv:
+    settings = ArbitrationSettings() if arbitration else None
+    with BusServer(port=0, arbitration=settings) as srv:
         port = srv.attach_local("drives")
         motion = [
             can.Message(arbitration_id=0x181, is_extended_id=False, data=bytes(8)),
@@ -219,7 +230,7 @@ def _raw_peer(port: int, role: str, n: int, results: Any) -> None:
 def run_server_cost(n: int) -> tuple[float, float]:
     """Server CPU per frame [µs] and its rate [frames/s] between two raw clients."""
     ctx = mp.get_context("spawn")
-    with BusServer(port=0) as srv:
+    with BusServer(port=0, arbitration=None) as srv:
         results = ctx.Queue()
         rx = ctx.Process(target=_raw_peer, args=(srv.port, "rx", n, results))
         tx = ctx.Process(target=_raw_peer, args=(srv.port, "tx", n, results))
@@ -232,6 +243,142 @@ def run_server_cost(n: int) -> tuple[float, float]:
         tx.join(30)
         rx.join(30)
     return (c1 - c0) / count * 1e6, count / (t1 - t0)
+
+
+FLOOD_ID = 0x7F0
+_NAMES = ("master", "drive1", "drive2", "sensor", "logger", "dump", "probe", "monitor")
+
+
+def _load_clients(port: int, cycles: int, flood_hz: float, results: Any) -> None:
+    """Child process: 8 control clients at 1 kHz (+ a flood at flood_hz), then each client's
+    verdict: control frames complete and in order."""
+    import threading
+
+    cfg = SeekerConfig()
+    period_s = cfg.control.period_ns / 1e9
+    peers = {n: RawPeer(port, n) for n in _NAMES}
+    flooder = RawPeer(port, "flood", raw=False)
+    flood_sent = [0]
+    running = threading.Event()
+    running.set()
+    time.sleep(0.1)
+    t0 = time.monotonic() + 0.05
+
+    def control(name: str) -> None:
+        for k in range(cycles):
+            wait = t0 + k * period_s - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            peers[name].send(control_elements(cfg, k)[name])
+
+    def flood() -> None:
+        while running.is_set() and flood_hz > 0:
+            due = int((time.monotonic() - t0) * flood_hz) - flood_sent[0]
+            if due > 0:
+                base = flood_sent[0]
+                flooder.send(
+                    b"".join(
+                        send_element(FLOOD_ID, struct.pack("<I", base + i) + bytes(4))
+                        for i in range(due)
+                    )
+                )
+                flood_sent[0] += due
+            time.sleep(period_s)
+
+    threads = [threading.Thread(target=control, args=(n,)) for n in ("master", "drive1", "drive2")]
+    flood_thread = threading.Thread(target=flood)
+    for t in (*threads, flood_thread):
+        t.start()
+    for t in threads:
+        t.join()
+    running.clear()
+    flood_thread.join()
+    last = sync_counter(cycles - 1)
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        if all(
+            p.seen.get(cfg.control.sync_cob_id, [0])[-1] == last
+            for n, p in peers.items()
+            if n != "master"
+        ):
+            break
+        time.sleep(0.05)
+    time.sleep(0.5)  # the flood's queue drains
+    expected: dict[int, list[int]] = {
+        cfg.control.sync_cob_id: [sync_counter(k) for k in range(cycles)]
+    }
+    own = {"master": {cfg.control.sync_cob_id}}
+    for i, d in enumerate(cfg.drives):
+        assert d.tpdo_motion and d.tpdo_status and d.rpdo_torque
+        expected[d.tpdo_motion.cob_id] = list(range(cycles))
+        expected[d.tpdo_status.cob_id] = list(range(0, cycles, d.tpdo_status.transmission_type))
+        expected[d.rpdo_torque.cob_id] = list(range(cycles))
+        own["master"].add(d.rpdo_torque.cob_id)
+        own[f"drive{i + 1}"] = {d.tpdo_motion.cob_id, d.tpdo_status.cob_id}
+    bad = []
+    flood_got = []
+    for name, peer in peers.items():
+        for cob, seqs in expected.items():
+            if cob not in own.get(name, set()) and peer.seen.get(cob) != seqs:
+                bad.append(f"{name}: 0x{cob:03X}")
+        flood_got.append(len(peer.seen.get(FLOOD_ID, [])))
+    for p in (*peers.values(), flooder):
+        p.close()
+    control_frames = sum(len(v) for v in expected.values())
+    results.put(
+        (bad, flood_sent[0], min(flood_got), max(flood_got), control_frames, flooder.address)
+    )
+
+
+@dataclass
+class LoadResult:
+    label: str
+    cycles: int
+    control_frames: int  # per receiving client
+    bad: list[str]  # clients/ids with a lost or reordered control frame
+    flood_sent: int
+    flood_received: int  # by every client (min)
+    stats: BusStats
+    flood_name: str
+
+    def control_wait_us(self) -> float:
+        return max((w for cob, w in self.stats.max_wait_us_by_id if cob != FLOOD_ID), default=0.0)
+
+
+def run_load(label: str, cycles: int, flood_hz: float) -> LoadResult:
+    """8 clients with the 1 kHz control pattern (+ a flood) through an arbitrated bus."""
+    ctx = mp.get_context("spawn")
+    cfg = SeekerConfig()
+    with BusServer(port=0, arbitration=ArbitrationSettings.from_config(cfg)) as srv:
+        results = ctx.Queue()
+        proc = ctx.Process(target=_load_clients, args=(srv.port, cycles, flood_hz, results))
+        proc.start()
+        srv.stats()
+        bad, sent, got_min, _got_max, control_frames, flood_name = results.get(timeout=300)
+        stats = srv.stats()
+        proc.join(30)
+    return LoadResult(label, cycles, control_frames, bad, sent, got_min, stats, flood_name)
+
+
+def load_markdown(rows: list[LoadResult]) -> str:
+    lines = [
+        "| run | cycles | control frames per client | control lost/reordered | flood sent "
+        "| flood delivered | throttled (by whom) | queued | longest control wait µs "
+        "| longest wait µs by id |",
+        "|---|---:|---:|---:|---:|---:|---|---:|---:|---|",
+    ]
+    for r in rows:
+        st = r.stats
+        whom = ", ".join(
+            ("flood" if n == r.flood_name else n) + f" {c}" for n, c in st.throttled_by_client
+        )
+        by_id = ", ".join(f"{cob:03X} {w:.0f}" for cob, w in st.max_wait_us_by_id)
+        lines.append(
+            f"| {r.label} | {r.cycles} | {r.control_frames} | {len(r.bad)} | {r.flood_sent} "
+            f"| {r.flood_received} | {st.throttled_total} ({whom or '-'}) | {st.queued_total} "
+            f"| {r.control_wait_us():.0f} | {by_id or '-'} |"
+        )
+    return "\n".join(lines)
 
 
 def markdown(results: list[Result], load_before: float, load_after: float) -> str:
@@ -286,19 +433,41 @@ def main() -> int:
         )
         results.append(r)
     cycles = 20_000 // k
-    rate, med, p99 = run_lockstep(cycles)
-    print(
-        f"lockstep round trip ({cycles} cycles): {rate:,.0f} cycles/s, cycle median "
-        f"{med:.0f} µs p99 {p99:.0f} µs",
-        flush=True,
-    )
+    lockstep = {}
+    for arbitration in (True, False):
+        rate, med, p99 = run_lockstep(cycles, arbitration)
+        lockstep[arbitration] = (rate, med, p99)
+        print(
+            f"lockstep round trip ({cycles} cycles, arbitration {'on' if arbitration else 'off'}):"
+            f" {rate:,.0f} cycles/s, cycle median {med:.0f} µs p99 {p99:.0f} µs",
+            flush=True,
+        )
+    flood_hz = 1_000_000 / 135  # 8-byte frames back to back at 1 Mbit/s
+    load_cycles = 5000 // k
+    loads = [
+        run_load("control alone (57 % load)", load_cycles, 0.0),
+        run_load("control + flood at the bitrate", load_cycles, flood_hz),
+        run_load("control + flood at 2x the bitrate", load_cycles, 2 * flood_hz),
+    ]
+    for lr in loads:
+        print(
+            f"load {lr.label}: bad {lr.bad} flood {lr.flood_received}/{lr.flood_sent} "
+            f"throttled {lr.stats.throttled_total} queued {lr.stats.queued_total} "
+            f"control wait {lr.control_wait_us():.0f} µs",
+            flush=True,
+        )
     cost_us, server_rate = run_server_cost(200_000 // k)
     print(f"server alone: {cost_us:.1f} µs CPU per frame, {server_rate:,.0f} frames/s", flush=True)
     print()
     print(markdown(results, load_before, os.getloadavg()[0]))
+    print()
+    print(load_markdown(loads))
+    on, off = lockstep[True], lockstep[False]
     print(
         f"\nLockstep round trip ({cycles} cycles; stock client as master, drives as a local "
-        f"port, no physics): {rate:,.0f} cycles/s, cycle median {med:.0f} µs, p99 {p99:.0f} µs."
+        f"port, no physics): arbitration on {on[0]:,.0f} cycles/s (median {on[1]:.0f} µs, "
+        f"p99 {on[2]:.0f} µs); off {off[0]:,.0f} cycles/s (median {off[1]:.0f} µs, "
+        f"p99 {off[2]:.0f} µs)."
         f"\nServer alone (two raw-socket clients, 8-byte frames): {cost_us:.1f} µs CPU per frame, "
         f"{server_rate:,.0f} frames/s."
     )

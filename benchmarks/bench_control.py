@@ -59,6 +59,7 @@ def bench(realtime_s: float) -> dict[str, object]:
             wall = 0.0
             trials = 0
             errors: list[float] = []
+            reasons: dict[str, int] = {}
             while True:
                 for policy in POLICIES:
                     for coin in COINS_M:
@@ -71,13 +72,19 @@ def bench(realtime_s: float) -> dict[str, object]:
                         cycles += o.cycles
                         wall += o.wall_s
                         trials += 1
-                        if r.final_error_m is not None:
+                        reasons[r.stop_reason.value] = reasons.get(r.stop_reason.value, 0) + 1
+                        if not r.found:
+                            print(
+                                f"{pace.value} {policy} {coin}: {r.stop_message}", file=sys.stderr
+                            )
+                        if r.found and r.final_error_m is not None:
                             errors.append(r.final_error_m)
                 if pace is Pacing.LOCKSTEP or cycles * cfg.control.period_ns / 1e9 >= realtime_s:
                     break
             c = np.concatenate(compute) / 1e3
             lat = np.concatenate(late) / 1e3
-            entry: dict[str, float | int] = {
+            entry: dict[str, object] = {
+                "stop_reasons": reasons,
                 "trials": trials,
                 "cycles": cycles,
                 "simulated_s": cycles * cfg.control.period_ns / 1e9,
@@ -97,7 +104,7 @@ def bench(realtime_s: float) -> dict[str, object]:
                     }
                 )
             else:
-                entry["simulated_s_per_wall_s"] = entry["simulated_s"] / wall if wall else 0.0
+                entry["simulated_s_per_wall_s"] = cycles * cfg.control.period_ns / 1e9 / wall
             out[pace.value] = entry
     return out
 

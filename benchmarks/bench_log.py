@@ -8,11 +8,12 @@ Run from the repository root::
 
 Figures:
 
-1. recorder cost per TelemetrySink call [µs] (median of batches, writer thread running), for
-   ``can_frame`` and ``cycle``, against ``NullSink``;
+1. recorder cost per TelemetrySink call [µs] (median of batches, writer running), for
+   ``can_frame`` and ``cycle``, for both writers (thread, process) against ``NullSink``;
 2. a synthetic 1 kHz loop (absolute 1 ms deadlines on the wall clock, ~150 µs of numpy work
-   per cycle, the controller's telemetry per cycle: 5-7 CAN frames + one cycle record) with
-   and without recording: compute time per cycle and lateness (p50 / p99 / max) and drops;
+   per cycle, the controller's telemetry per cycle: 5-7 CAN frames + one cycle record)
+   without recording and with each writer, interleaved rounds: compute time per cycle and
+   lateness (p50 / p99 / max);
 3. MCAP bytes per simulated second (synthetic loop; with --real: real lockstep trials);
 4. with --real: controller compute time and deadline misses of realtime trials with and
    without ``--out``, and campaign trials per minute with 1 and 2 workers.
@@ -49,14 +50,26 @@ META: dict[str, Any] = {
 }
 
 
-def _recorder(path: str) -> Any:
-    return open_recorder(path, CFG, META, kinematics=PlanarKinematics.from_config(CFG))
+WRITERS = ("thread", "process")
+
+
+def _recorder(path: str, writer: str) -> Any:
+    return open_recorder(
+        path, CFG, META, kinematics=PlanarKinematics.from_config(CFG), writer=writer
+    )
 
 
 def _drain(sink: TelemetrySink) -> None:
+    """Wait until the recorder's writer has caught up (thread queue or process ring)."""
     queue = getattr(sink, "_queue", None)
     while queue:
         time.sleep(0.01)
+    mm = getattr(sink, "_mm", None)
+    if mm is not None:
+        import struct
+
+        while struct.unpack_from("<Q", mm, 8)[0] < getattr(sink, "_w", 0):
+            time.sleep(0.01)
 
 
 def per_call_us(sink: TelemetrySink, n: int = 5_000, batches: int = 30) -> dict[str, float]:
@@ -172,6 +185,7 @@ def campaign_rate(tmp: Path, workers: int, n_targets: int) -> float:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="synthetic loop duration [s]")
+    ap.add_argument("--rounds", type=int, default=2, help="interleaved synthetic-loop rounds")
     ap.add_argument("--real", action="store_true", help="also run real trials and campaigns")
     ap.add_argument("--repeats", type=int, default=2, help="realtime trials per variant (--real)")
     ap.add_argument("--targets", type=int, default=3, help="coins per campaign-rate run (--real)")
@@ -180,22 +194,27 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         null = per_call_us(NullSink())
-        rec = _recorder(str(tmp / "calls.mcap"))
-        recd = per_call_us(rec)
-        st = rec.close()
         print(
-            f"per call [µs]  NullSink: can_frame {null['can_frame']:.2f}, "
-            f"cycle {null['cycle']:.2f};"
-            f"  McapRecorder: can_frame {recd['can_frame']:.2f}, cycle {recd['cycle']:.2f}"
-            f"  (dropped {st.dropped})"
+            f"per call [µs] NullSink: can_frame {null['can_frame']:.2f}, cycle {null['cycle']:.2f}"
         )
-        base = synthetic_loop(NullSink(), args.seconds)
-        rec = _recorder(str(tmp / "loop.mcap"))
-        withrec = synthetic_loop(rec, args.seconds)
-        st = rec.close()
-        for label, r in (("no recording", base), ("recording", withrec)):
+        for writer in WRITERS:
+            rec = _recorder(str(tmp / f"calls_{writer}.mcap"), writer)
+            recd = per_call_us(rec)
+            st = rec.close()
             print(
-                f"synthetic 1 kHz loop, {label:>12}: compute p50 {r['compute_p50_us']:.0f} µs, "
+                f"per call [µs] {writer} writer: can_frame {recd['can_frame']:.2f}, "
+                f"cycle {recd['cycle']:.2f} (dropped {st.dropped})"
+            )
+        runs: list[tuple[str, dict[str, float]]] = []
+        for _ in range(args.rounds):  # interleaved: the machine's load drifts
+            runs.append(("no recording", synthetic_loop(NullSink(), args.seconds)))
+            for writer in WRITERS:
+                rec = _recorder(str(tmp / f"loop_{writer}.mcap"), writer)
+                runs.append((f"{writer} writer", synthetic_loop(rec, args.seconds)))
+                st = rec.close()
+        for label, r in runs:
+            print(
+                f"synthetic 1 kHz loop, {label:>14}: compute p50 {r['compute_p50_us']:.0f} µs, "
                 f"p99 {r['compute_p99_us']:.0f} µs; lateness p50 {r['late_p50_us']:.0f} µs, "
                 f"p99 {r['late_p99_us']:.0f} µs, max {r['late_max_us']:.0f} µs; "
                 f"late > 1 ms: {r['misses_gt_1ms']}/{r['cycles']}"

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import can
 import canopen
-from canopen.sdo.exceptions import SdoError
+from canopen.sdo.exceptions import SdoAbortedError, SdoError
 
 from control.telemetry import LogLevel, TelemetrySink
 from drivers.cia402 import (
@@ -47,6 +47,8 @@ from drivers.errors import BringUpError, DeviceError, IdentityMismatchError
 from drivers.nmt import NmtCommand, encode_nmt
 from drivers.pdo import PdoCodec
 
+#: SDO exchanges are repeated this often when no answer comes (a lost frame)
+SDO_ATTEMPTS = 5
 #: how long one CiA 402 transition may take [s]
 STATE_TIMEOUT_S = 1.0
 #: at most this many SYNCs are sent after a quick stop for the arm to come to rest
@@ -131,12 +133,21 @@ class BringUp:
 
     @staticmethod
     def _read_u(node: canopen.RemoteNode, index: int, sub: int, fmt: str, what: str) -> int:
-        try:
-            raw = node.sdo.upload(index, sub)
-        except SdoError as exc:
-            raise DeviceError(
-                f"node {node.id}: cannot read {what} 0x{index:04X}:{sub}: {exc}", node.id
-            ) from None
+        for attempt in range(SDO_ATTEMPTS):
+            try:
+                raw = node.sdo.upload(index, sub)
+                break
+            except SdoAbortedError as exc:  # the device said no: asking again will not help
+                raise DeviceError(
+                    f"node {node.id}: cannot read {what} 0x{index:04X}:{sub}: {exc}", node.id
+                ) from None
+            except SdoError as exc:  # no (valid) answer: a lost frame, try again
+                if attempt == SDO_ATTEMPTS - 1:
+                    raise DeviceError(
+                        f"node {node.id}: cannot read {what} 0x{index:04X}:{sub} "
+                        f"({SDO_ATTEMPTS} attempts): {exc}",
+                        node.id,
+                    ) from None
         size = struct.calcsize(fmt)
         if len(raw) < size:
             raise DeviceError(
@@ -149,12 +160,22 @@ class BringUp:
     def _write(
         node: canopen.RemoteNode, index: int, sub: int, fmt: str, value: int, what: str
     ) -> None:
-        try:
-            node.sdo.download(index, sub, struct.pack(fmt, value))
-        except SdoError as exc:
-            raise DeviceError(
-                f"node {node.id}: cannot write {what} 0x{index:04X}:{sub} = {value}: {exc}", node.id
-            ) from None
+        for attempt in range(SDO_ATTEMPTS):
+            try:
+                node.sdo.download(index, sub, struct.pack(fmt, value))
+                return
+            except SdoAbortedError as exc:
+                raise DeviceError(
+                    f"node {node.id}: cannot write {what} 0x{index:04X}:{sub} = {value}: {exc}",
+                    node.id,
+                ) from None
+            except SdoError as exc:  # writes here are idempotent: repeating one is safe
+                if attempt == SDO_ATTEMPTS - 1:
+                    raise DeviceError(
+                        f"node {node.id}: cannot write {what} 0x{index:04X}:{sub} = {value} "
+                        f"({SDO_ATTEMPTS} attempts): {exc}",
+                        node.id,
+                    ) from None
 
     def _check_identity(self, node: canopen.RemoteNode, name: str, want: Identity) -> None:
         got = Identity(

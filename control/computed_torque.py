@@ -280,7 +280,7 @@ def torque_envelope(
         dq[0] = (j11 * vx - j01 * vy) / det
         dq[1] = (-j10 * vx + j00 * vy) / det
         for k in range(2):
-            worst_qd[k] = max(worst_qd[k], abs(dq[k]) / joint_speed_max_rad_s[k])
+            worst_qd[k] = max(worst_qd[k], abs(float(dq[k])) / joint_speed_max_rad_s[k])
         for sign in (1.0, -1.0):
             xr[0], xr[1] = x, y
             vr[0], vr[1] = vx, vy

@@ -86,7 +86,9 @@ class LoopOutcome:
     bad_frames: int
     final_x_m: tuple[float, float]
     final_q_rad: tuple[float, float]
+    #: per cycle: feedback complete -> torques ready to send [ns]
     compute_ns: np.ndarray
+    #: per cycle (realtime): SYNC sent minus its deadline [ns]; 0 in lockstep
     lateness_ns: np.ndarray
     rt_features: tuple[str, ...]
     #: wall-clock duration of the cycles [s]
@@ -258,9 +260,13 @@ class ControlLoop:
         self.statusword = [0, 0]
         self.sensor_on = False
         self._edge_pending = False
-        self._edge_time_us = 0
         self.bad_frames = 0
         self._fb_seen = [False, False]
+        #: motion TPDOs received per drive (matched to SYNCs by count)
+        self._n_rx = [0, 0]
+        self._edge_sync = 0
+        #: the previous cycle heard no drive at all (a lost SYNC or a stalled bus)
+        self._quiet_prev = False
         self.compute_ns = np.zeros(self.max_cycles, dtype=np.int64)
         self.lateness_ns = np.zeros(self.max_cycles, dtype=np.int64)
         self._lockstep_timeout_s = c.lockstep_timeout_ms / 1000.0
@@ -275,8 +281,9 @@ class ControlLoop:
         self._brake_accel = cfg.path.accel_mps2
         self._brake_jerk = cfg.ret.jerk_mps3
         self._brake_cycles = math.ceil(c.max_brake_s * 1e9 / c.period_ns)
-        #: lag [s] from the physical crossing to the edge the sensor reports (switching delay)
-        self._edge_lag_s = cfg.sensor.switching_delay_s
+        #: lag [s] from the physical crossing to the cycle that sees its edge: the switching
+        #: delay plus, on average, half a period (edges are released at the next SYNC)
+        self._edge_lag_s = cfg.sensor.switching_delay_s + 0.5 * c.period_ns / 1e9
 
     # ------------------------------------------------------------------ frames
 
@@ -303,6 +310,7 @@ class ControlLoop:
             )
             self.dq_rad_s[idx] = drive.direction * vals[self._vel_i[idx]] / drive.counts_per_rad
             got[idx] = True
+            self._n_rx[idx] += 1
             self._fb_seen[idx] = True
             self.safety.feedback(idx, cycle)
         elif kind == _K_STATUS:
@@ -332,7 +340,9 @@ class ControlLoop:
             on = bool(vals[self._sensor.input_pos] & self._sensor.mask) == self._sensor.active_high
             if on and not self.sensor_on:
                 self._edge_pending = True
-                self._edge_time_us = vals[self._sensor.time_pos]
+                # the simulator (like a drive sampling at SYNC) releases an edge before the
+                # motion TPDOs of the same SYNC: the edge belongs to the next motion sample
+                self._edge_sync = self._n_rx[0] + 1
             self.sensor_on = on
             self.sink.sensor_edge(
                 ts_ns, on, int(vals[self._sensor.time_pos]), float(self.reference.sva[0])
@@ -354,25 +364,38 @@ class ControlLoop:
                 self.safety.heartbeat(idx, cycle, now_ns)
 
     def _collect(self, cycle: int, ts_ns: int, deadline_ns: int) -> bool:
-        """Receive until both motion TPDOs are in or the deadline (monotonic ns) passes.
+        """Receive until both drives' motion TPDOs of this SYNC are in, or time is up.
 
-        Lockstep has no deadline: it waits up to control.lockstep_timeout_ms while the bus is
-        quiet (a stalled simulator is not a silent drive), but only
-        control.lockstep_partial_timeout_ms for the second drive once the first answered."""
+        Frames are matched to SYNCs by count (each drive sends one motion TPDO per SYNC, in
+        order), so a TPDO that arrives late is not mistaken for the next SYNC's. Realtime
+        waits until ``deadline_ns`` (monotonic). Lockstep has no deadline: it waits up to
+        control.lockstep_timeout_ms while no drive is up to date (a stalled simulator is not
+        a silent drive), but only control.lockstep_partial_timeout_ms for the second drive
+        once the first is.
+
+        Lost frames are resynchronised, using the bus's global order: a drive's frame that
+        arrives after the other drive's answer to this SYNC answers this SYNC too (a late
+        answer to an earlier SYNC would have come first); when the previous cycle heard
+        nothing (a lost SYNC) and both drives are behind by the same count, their frames
+        answer this SYNC; at a timeout a drive that delivered something is resynchronised."""
         got = [False, False]
+        n_rx = self._n_rx
+        target = cycle + 1  # SYNCs sent so far
         bus = self.bus
         lockstep = self.pacing is Pacing.LOCKSTEP
-        partial_end = 0.0
-        while not (got[0] and got[1]):
+        quiet_end = time.monotonic() + self._lockstep_timeout_s  # absolute: other frames
+        partial_end = 0.0  # (heartbeats, EMCY) must not extend the wait
+        while n_rx[0] < target or n_rx[1] < target:
             if lockstep:
-                if got[0] or got[1]:
+                if n_rx[0] >= target or n_rx[1] >= target:
                     if partial_end == 0.0:
                         partial_end = time.monotonic() + self._partial_timeout_s
-                    timeout = partial_end - time.monotonic()
-                    if timeout <= 0.0:
-                        break
+                    end = partial_end if partial_end < quiet_end else quiet_end
                 else:
-                    timeout = self._lockstep_timeout_s
+                    end = quiet_end
+                timeout = end - time.monotonic()
+                if timeout <= 0.0:
+                    break
             else:
                 left = deadline_ns - time.monotonic_ns()
                 if left <= 0:
@@ -387,19 +410,31 @@ class ControlLoop:
                 if lockstep:
                     break
                 continue
+            before0, before1 = n_rx[0], n_rx[1]
             self._handle(msg, cycle, ts_ns, time.monotonic_ns(), got)
-        if not lockstep:
-            # frames already queued (e.g. a late TPDO): take them now, without waiting
-            while True:
-                try:
-                    msg = bus.recv(0.0)
-                except (can.CanError, OSError, ValueError):
-                    self.safety.trip(StopReason.BUS_ERROR, cycle)
-                    return False
-                if msg is None:
-                    break
-                self._handle(msg, cycle, ts_ns, time.monotonic_ns(), got)
-        return got[0] and got[1]
+            if n_rx[0] > before0 and n_rx[0] < target and got[1] and n_rx[1] >= target:
+                n_rx[0] = target
+            if n_rx[1] > before1 and n_rx[1] < target and got[0] and n_rx[0] >= target:
+                n_rx[1] = target
+            if self._quiet_prev and got[0] and got[1] and n_rx[0] < target and n_rx[0] == n_rx[1]:
+                n_rx[0] = n_rx[1] = target
+        for i in range(2):
+            if got[i] and n_rx[i] < target:
+                n_rx[i] = target  # frames were lost: the newest one is this SYNC's
+        self._quiet_prev = not (got[0] or got[1])
+        return n_rx[0] >= target and n_rx[1] >= target
+
+    def _drain_stale(self) -> None:
+        """Discard frames left over from bring-up (answers to its SYNCs), so that the first
+        TPDOs the loop counts are answers to its own first SYNC."""
+        for _ in range(10_000):
+            try:
+                msg = self.bus.recv(0.0)
+            except (can.CanError, OSError, ValueError):
+                return
+            if msg is None:
+                return
+            self.sink.can_frame(0, msg.arbitration_id, bytes(msg.data), True)
 
     def _send(self, msg: can.Message, cycle: int, ts_ns: int) -> bool:
         try:
@@ -436,6 +471,7 @@ class ControlLoop:
         period_s = self.period_s
         lead_s = self._lead_s
         realtime = self.pacing is Pacing.REALTIME
+        self._drain_stale()
         t0_ns = time.monotonic_ns() + period_ns
         wall_start = time.monotonic()
         safety.reset(0, t0_ns)
@@ -456,6 +492,7 @@ class ControlLoop:
         braking = False
         brake_end = 0
         start_cycle = -1
+        max_age = self.safety.limits.watchdog_cycles
         cycle = 0
         deadline = t0_ns
         sink.segments(0, Phase.SEARCH.value, [s.to_dict() for s in ref.profile.segments])
@@ -507,10 +544,14 @@ class ControlLoop:
             phase = ref.step(t_ref)
             q = self.q_rad
             dq = self.dq_rad_s
-            qp[0] = q[0] + dq[0] * lead_s + 0.5 * ddq_prev[0] * lead_s * lead_s
-            qp[1] = q[1] + dq[1] * lead_s + 0.5 * ddq_prev[1] * lead_s * lead_s
-            dqp[0] = dq[0] + ddq_prev[0] * lead_s
-            dqp[1] = dq[1] + ddq_prev[1] * lead_s
+            # a drive whose TPDO of this SYNC is missing is extrapolated from its older sample
+            n_rx = self._n_rx
+            h0 = lead_s + min(max(cycle + 1 - n_rx[0], 0), max_age) * period_s
+            h1 = lead_s + min(max(cycle + 1 - n_rx[1], 0), max_age) * period_s
+            qp[0] = q[0] + dq[0] * h0 + 0.5 * ddq_prev[0] * h0 * h0
+            qp[1] = q[1] + dq[1] * h1 + 0.5 * ddq_prev[1] * h1 * h1
+            dqp[0] = dq[0] + ddq_prev[0] * h0
+            dqp[1] = dq[1] + ddq_prev[1] * h1
             status = ct.update(qp, dqp, ref.x_m, ref.v_mps, ref.a_mps2)
             if status & CtStatus.SINGULAR:
                 safety.trip(
@@ -532,14 +573,18 @@ class ControlLoop:
                 float(dq[1]),
                 float(ct.x_m[0]),
                 float(ct.x_m[1]),
-                err,
+                0.0 if self.dry_run else err,  # a dry run does not move: nothing to track
             )
             # detection: the tool's path coordinate at the edge
             if self._edge_pending:
                 self._edge_pending = False
                 if phase is Phase.SEARCH:
-                    s_act = ref.path_coordinate(float(ct.x_m[0]), float(ct.x_m[1]))
-                    s_edge = s_act - float(ref.sva[1]) * self._edge_lag_s
+                    # measured (not predicted) tool position, taken back to the SYNC whose
+                    # frames carried the edge and then by the sensor's own lag
+                    xm, ym = self.robot.tool_position(q)
+                    s_meas = ref.path_coordinate(xm, ym)
+                    age_s = max(self._n_rx[0] - self._edge_sync, 0) * period_s
+                    s_edge = s_meas - float(ref.sva[1]) * (age_s + self._edge_lag_s)
                     if ref.detect(s_edge):
                         detect_cycle = cycle
                         sink.segments(ts_ns, Phase.RETURN.value, [])
@@ -579,9 +624,9 @@ class ControlLoop:
             else:
                 t0 = float(ct.tau_nm[0])
                 t1 = float(ct.tau_nm[1])
+            # compute time: feedback in -> torques ready (the two RPDO sends are bus I/O)
+            compute[cycle] = time.perf_counter_ns() - t_start
             self._send_torques(t0, t1, cycle, ts_ns)
-            t_end = time.perf_counter_ns()
-            compute[cycle] = t_end - t_start
             if realtime and time.monotonic_ns() > deadline + period_ns:
                 misses += 1
             sink.cycle(

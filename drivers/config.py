@@ -233,8 +233,8 @@ class ControlConfig:
     delay_compensation_cycles: float = 1.0
     #: lockstep: how long one cycle waits while no drive has answered its SYNC (a stalled
     #: simulator), and how long for the second drive once the first has answered [ms]
-    lockstep_timeout_ms: float = 300.0
-    lockstep_partial_timeout_ms: float = 10.0
+    lockstep_timeout_ms: float = 50.0
+    lockstep_partial_timeout_ms: float = 20.0
     #: realtime: feedback is awaited until this fraction of the period after the deadline
     realtime_collect_fraction: float = 0.7
     #: realtime: sleep until this long before the deadline, then spin [ns]
@@ -536,6 +536,41 @@ def validate(cfg: SeekerConfig) -> SeekerConfig:
         "0 < scale <= 1 (reduced-torque mode below 1)",
     )
     _check(c.max_trial_s > 0, "control.max_trial_s", c.max_trial_s, "a positive time in s")
+    _check(
+        0 <= c.delay_compensation_cycles <= 5,
+        "control.delay_compensation_cycles",
+        c.delay_compensation_cycles,
+        "0..5 periods",
+    )
+    _check(
+        c.lockstep_timeout_ms > 0 and c.lockstep_partial_timeout_ms > 0,
+        "control.lockstep_timeout_ms/lockstep_partial_timeout_ms",
+        (c.lockstep_timeout_ms, c.lockstep_partial_timeout_ms),
+        "positive times in ms",
+    )
+    _check(
+        0 < c.realtime_collect_fraction < 1,
+        "control.realtime_collect_fraction",
+        c.realtime_collect_fraction,
+        "0 < fraction < 1 of the period",
+    )
+    _check(
+        0 <= c.spin_ns < c.period_ns, "control.spin_ns", c.spin_ns, "0 <= spin < control.period_ns"
+    )
+    _check(0 <= c.rt_priority <= 99, "control.rt_priority", c.rt_priority, "0 (off) .. 99")
+    _check(
+        0 < c.envelope_fraction <= 1,
+        "control.envelope_fraction",
+        c.envelope_fraction,
+        "0 < fraction <= 1",
+    )
+    _check(c.max_brake_s > 0, "control.max_brake_s", c.max_brake_s, "a positive time in s")
+    _check(
+        c.settle_speed_mps > 0 and c.settle_cycles >= 1,
+        "control.settle_speed_mps/settle_cycles",
+        (c.settle_speed_mps, c.settle_cycles),
+        "a positive speed and at least 1 cycle",
+    )
     return cfg
 
 

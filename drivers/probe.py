@@ -365,9 +365,11 @@ class _Node:
         self.remote.sdo.RESPONSE_TIMEOUT = timeout_s
         network.add_node(self.remote)
 
-    def read(self, index: int, sub: int, signed: bool = False) -> int | _SdoFailure:
-        """The value of index:sub, or why not; a lost answer is asked for once more."""
-        for _ in range(READ_ATTEMPTS):
+    def read(
+        self, index: int, sub: int, signed: bool = False, attempts: int = READ_ATTEMPTS
+    ) -> int | _SdoFailure:
+        """The value of index:sub, or why not; a lost answer is asked for again."""
+        for _ in range(attempts):
             try:
                 data = self.remote.sdo.upload(index, sub)
             except SdoAbortedError as exc:
@@ -792,7 +794,7 @@ def _confirm_missing(
         if node_id in disc.found:
             continue
         node = _Node(network, node_id, timeout_s)
-        answer = node.read(Obj.DEVICE_TYPE, 0)
+        answer = node.read(Obj.DEVICE_TYPE, 0, attempts=1)  # the scan asked already
         if not isinstance(answer, _SdoFailure) or answer.code is not None:
             disc.sdo_answered.add(node_id)  # a value or an abort: the node is there
         del network[node_id]
@@ -825,23 +827,23 @@ def _inspect(
             continue
         node = _Node(network, node_id, timeout_s)
         checker = _Checker(node, rep, findings)
-        if node_id not in disc.sdo_answered:
-            # heard only its heartbeat: give SDO one more chance before calling it silent
-            probe_value = node.read(Obj.DEVICE_TYPE, 0)
-            if isinstance(probe_value, _SdoFailure) and probe_value.code is None:
-                state = rep.nmt_state.name if rep.nmt_state else "unknown"
-                findings.append(
-                    Finding(
-                        FindingKind.NODE_SILENT,
-                        node_id,
-                        "SDO answers",
-                        f"heartbeat only (NMT {state})",
-                        f"node {node_id}: sends heartbeats (NMT {state}) but does not answer SDO; "
-                        "a STOPPED node answers only NMT: power-cycle it or send NMT "
-                        "pre-operational",
-                    )
+        # liveness first: a node that does not answer now is reported once, not per object
+        alive = node.read(Obj.DEVICE_TYPE, 0)
+        if isinstance(alive, _SdoFailure) and alive.code is None:
+            state = rep.nmt_state.name if rep.nmt_state else "unknown"
+            heard = f"heartbeat (NMT {state})" if rep.nmt_state else "an answer to the scan"
+            findings.append(
+                Finding(
+                    FindingKind.NODE_SILENT,
+                    node_id,
+                    "SDO answers",
+                    f"{heard} only",
+                    f"node {node_id}: sent {heard} but does not answer SDO within "
+                    f"{READ_ATTEMPTS} x {timeout_s:g} s; a STOPPED node answers only NMT: "
+                    "power-cycle it or send NMT pre-operational; else check the bus load",
                 )
-                continue
+            )
+            continue
         if exp is None:
             unexpected_identities[node_id] = checker.identity()
             continue

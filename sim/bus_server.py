@@ -23,6 +23,14 @@ stalls the others. After the rawmode ``< ok >`` frames for that client are held 
 ``handshake_grace_s`` (or until it sends something) so that its handshake read of the ``ok``
 cannot coalesce with traffic.
 
+Arbitration (on unless ``arbitration=None``): the bus carries at most ``bitrate`` bit/s,
+each frame costing its worst-case bit time (:mod:`sim.arbitration`). Below saturation frames
+pass at once; when the clients together offer more, each sender's frames wait in its own
+transmit queue, the queue heads go out lowest CAN id first, and a sender whose queue holds
+``ArbitrationSettings.max_pending`` frames loses the excess (counted per client in
+:meth:`BusServer.stats`).
+A frame that waited carries the time it was released as its timestamp.
+
 One dispatch thread owns all sockets (a selector loop); local ports' ``on_frame`` callbacks
 run in it, synchronously, in the global order, and frames they send are dispatched right
 after the frame that triggered them, before the next one: a simulator stepping its physics
@@ -41,8 +49,8 @@ import selectors
 import socket
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Hashable
+from dataclasses import dataclass, replace
 from enum import Enum
 from types import TracebackType
 
@@ -50,6 +58,7 @@ import can
 
 from drivers.budget import NOMINAL_BITS, WORST_BITS
 from drivers.errors import BusError
+from sim.arbitration import Arbiter, ArbitrationSettings, Offer
 
 log = logging.getLogger(__name__)
 
@@ -86,15 +95,33 @@ class BusStats:
     clients_raw: int  # of which in rawmode (receiving frames)
     clients_dropped: int  # disconnected by the server (garbage, backlog)
     local_ports: int
+    arbitration: bool = False  # the bitrate is enforced (sim.arbitration)
+    queued_total: int = 0  # frames that waited for arbitration
+    throttled_total: int = 0  # frames lost to a full transmit queue (saturated bus)
+    pending_frames: int = 0  # frames waiting for arbitration now
+    max_wait_us: float = 0.0  # longest arbitration wait of a released frame [µs, bus clock]
+    #: (sender, frames lost to its full transmit queue), most first; TCP clients are
+    #: "host:port", local ports their name
+    throttled_by_client: tuple[tuple[str, int], ...] = ()
+    #: (CAN id, longest arbitration wait [µs]) of the highest-priority ids that waited
+    max_wait_us_by_id: tuple[tuple[int, float], ...] = ()
 
     def line(self) -> str:
         """One human-readable line."""
-        return (
+        text = (
             f"{self.frames_per_s:9.0f} frames/s {self.bits_per_s / 1e3:8.1f} kbit/s "
             f"load {self.load_percent:5.1f} % (nominal {self.nominal_load_percent:5.1f} %) "
             f"| total {self.frames_total} dropped {self.dropped_total} bad {self.bad_total} "
             f"| clients {self.clients} local {self.local_ports} kicked {self.clients_dropped}"
         )
+        if self.queued_total or self.throttled_total:
+            text += (
+                f" | queued {self.queued_total} throttled {self.throttled_total} "
+                f"max wait {self.max_wait_us:.0f} us"
+            )
+            if self.throttled_by_client:
+                text += " (" + ", ".join(f"{n} {c}" for n, c in self.throttled_by_client[:3]) + ")"
+        return text
 
 
 @dataclass(frozen=True)
@@ -103,7 +130,7 @@ class _Frame:
     is_extended_id: bool
     data: bytes
     timestamp_s: float
-    origin: object  # the _Client or LocalPort that sent it
+    origin: Hashable  # the _Client or LocalPort that sent it
 
 
 class LocalPort:
@@ -137,11 +164,12 @@ class LocalPort:
 
 
 class _Client:
-    __slots__ = ("addr", "bad", "grace_until", "inbuf", "out", "sock", "state", "writing")
+    __slots__ = ("addr", "bad", "grace_until", "inbuf", "name", "out", "sock", "state", "writing")
 
     def __init__(self, sock: socket.socket, addr: object) -> None:
         self.sock = sock
         self.addr = addr
+        self.name = f"{addr[0]}:{addr[1]}" if isinstance(addr, tuple) else str(addr)
         self.state = ClientState.NO_BUS
         self.inbuf = bytearray()
         self.out = bytearray()
@@ -201,7 +229,10 @@ class BusServer:
 
     host: interface to bind; loopback by default. Binding anything else needs it spelled
     out (``host="0.0.0.0"``) and logs a warning. port 0 picks a free port (read
-    :attr:`port` after :meth:`start`). bitrate [bit/s] only scales the load statistics.
+    :attr:`port` after :meth:`start`). bitrate [bit/s] scales the load statistics and, with
+    ``arbitration`` settings (the default; :class:`~sim.arbitration.ArbitrationSettings`,
+    ``.from_config(cfg)`` for a configuration's SYNC), limits what the bus carries.
+    ``arbitration=None`` models an unlimited bus (transport benchmarks).
     """
 
     def __init__(
@@ -216,6 +247,7 @@ class BusServer:
         handshake_grace_s: float = 0.05,
         sndbuf_bytes: int | None = None,
         seed: int = 0,
+        arbitration: ArbitrationSettings | None = ArbitrationSettings(),  # noqa: B008 (frozen)
     ) -> None:
         if not 0 <= port < 65536:
             raise BusError(f"bus server port {port} is outside 0..65535 (0 = any free port)")
@@ -233,6 +265,11 @@ class BusServer:
         self.handshake_grace_s = handshake_grace_s
         self.sndbuf_bytes = sndbuf_bytes
         self._rng = random.Random(seed)
+        self._arbiter: Arbiter[_Frame] | None = (
+            Arbiter(bitrate, arbitration) if arbitration is not None else None
+        )
+        self._last_ts = 0.0
+        self._releasing = False  # _release_arbitrated is running (frames it triggers queue)
         self._drop_rate = 0.0
         self._delay_s = 0.0
         self._silence_until = 0.0
@@ -387,6 +424,13 @@ class BusServer:
         fps = (frames - f0) / dt
         bps = (worst - w0) / dt
         nbps = (nominal - n0) / dt
+        arb = self._arbiter.stats() if self._arbiter is not None else None
+        by_client: list[tuple[str, int]] = []
+        if self._arbiter is not None:
+            dropped = list(self._arbiter.dropped_by_origin.items())
+            by_client = sorted(
+                ((getattr(o, "name", repr(o)), n) for o, n in dropped), key=lambda item: -item[1]
+            )
         return BusStats(
             interval_s=dt,
             frames_per_s=fps,
@@ -404,6 +448,13 @@ class BusServer:
             clients_raw=sum(1 for c in list(self._clients.values()) if c.state is ClientState.RAW),
             clients_dropped=self._kicked,
             local_ports=len(self._ports),
+            arbitration=arb is not None,
+            queued_total=arb.queued_total if arb else 0,
+            throttled_total=arb.dropped_total if arb else 0,
+            pending_frames=arb.pending if arb else 0,
+            max_wait_us=arb.max_wait_s * 1e6 if arb else 0.0,
+            throttled_by_client=tuple(by_client),
+            max_wait_us_by_id=tuple((i, w * 1e6) for i, w in arb.max_wait_by_id) if arb else (),
         )
 
     # ------------------------------------------------------------------ local ports
@@ -447,6 +498,10 @@ class BusServer:
                 now = time.monotonic()
                 if self._delayed:
                     timeout = max(0.0, self._delayed[0][0] - now)
+                if self._arbiter is not None:
+                    wait = self._arbiter.wait_s(now)
+                    if wait is not None:
+                        timeout = wait if timeout is None else min(timeout, wait)
                 graced = [c for c in self._clients.values() if c.grace_until > 0.0]
                 if graced:
                     g = max(0.0, min(c.grace_until for c in graced) - now)
@@ -465,6 +520,7 @@ class BusServer:
                             self._flush(client)
                 self._drain_inbox()
                 self._release_delayed()
+                self._release_arbitrated()
                 self._end_graces()
                 self._flush_all()
         except Exception:  # the dispatch thread must never die silently
@@ -622,13 +678,42 @@ class BusServer:
         if self._delay_s or self._delayed:
             self._delayed.append((time.monotonic() + self._delay_s, frame))
             return
-        self._deliver(frame)
+        self._offer(frame)
+
+    def _offer(self, frame: _Frame) -> None:
+        """The frame competes for the wire: delivered now, queued, or lost to a full queue."""
+        arb = self._arbiter
+        if arb is None:
+            self._deliver(frame)
+            return
+        verdict = arb.offer(frame, time.monotonic())
+        if verdict is Offer.NOW:
+            self._deliver(frame)
+        elif verdict is Offer.QUEUED:
+            self._release_arbitrated()
+
+    def _release_arbitrated(self) -> None:
+        """Deliver the waiting frames that have won arbitration by now (time-stamped now)."""
+        arb = self._arbiter
+        if arb is None or not arb.pending or self._releasing:
+            return
+        self._releasing = True
+        try:
+            while True:
+                now = time.monotonic()
+                frame = arb.pop_ready(now)
+                if frame is None:
+                    return
+                self._deliver(replace(frame, timestamp_s=now))
+                self._drain_inbox()  # replies of local ports compete in the same loop
+        finally:
+            self._releasing = False
 
     def _release_delayed(self) -> None:
         now = time.monotonic()
         while self._delayed and self._delayed[0][0] <= now:
             _, frame = self._delayed.popleft()
-            self._deliver(frame)
+            self._offer(frame)
             self._drain_inbox()
 
     def _drain_inbox(self) -> None:
@@ -640,6 +725,10 @@ class BusServer:
     def _deliver(self, frame: _Frame) -> None:
         n = len(frame.data)
         ext = frame.is_extended_id
+        ts = frame.timestamp_s
+        if ts < self._last_ts:  # a frame released by arbitration went out before it
+            ts = self._last_ts
+        self._last_ts = ts
         self._frames += 1
         self._bits_worst += WORST_BITS[ext][n]
         self._bits_nominal += NOMINAL_BITS[ext][n]
@@ -650,7 +739,7 @@ class BusServer:
             if client is origin or client.state is not ClientState.RAW:
                 continue
             if not line:
-                line = format_frame(frame.arbitration_id, ext, frame.data, frame.timestamp_s)
+                line = format_frame(frame.arbitration_id, ext, frame.data, ts)
             client.out += line
             if len(client.out) > limit:
                 self._close_client(client, f"not reading: backlog above {limit} bytes")
@@ -658,7 +747,7 @@ class BusServer:
         if not any(p is not origin and p.on_frame is not None for p in ports):
             return
         msg = can.Message(
-            timestamp=frame.timestamp_s,
+            timestamp=ts,
             arbitration_id=frame.arbitration_id,
             is_extended_id=ext,
             data=frame.data,

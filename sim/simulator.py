@@ -32,10 +32,12 @@ import can
 import canopen
 
 from drivers.config import SeekerConfig, validate
+from drivers.eds import object_dictionary
 from drivers.errors import BusError, FrameError, TrialError
 from drivers.nmt import HEARTBEAT_BASE, NMT_COB_ID, decode_nmt
 from drivers.robot import Robot, load_robot
 from drivers.sdo import eds_path as _eds_file
+from sim.arbitration import ArbitrationSettings
 from sim.arm import ArmSim
 from sim.bus_server import BusServer
 from sim.drive import DriveFault, SimDrive
@@ -54,7 +56,11 @@ BusFaultsFn = Callable[[float, float, float], None]
 
 
 def eds_path(device: str) -> str:
-    """The packaged EDS of a simulated device as the str canopen wants (drivers.sdo.eds_path)."""
+    """The packaged EDS of a simulated device as the str canopen wants (drivers.sdo.eds_path).
+
+    The drives and the sensor serve the dictionary rendered from the simulator's own
+    configuration (drivers.eds.object_dictionary), so a Simulator built from another
+    SeekerConfig poses as that hardware; only the sim-control node loads its packaged EDS."""
     return str(_eds_file(device))
 
 
@@ -97,7 +103,7 @@ class Simulator:
             d = cfg.drives[i]
             return SimDrive(
                 d,
-                load_od(eds_path(d.name), d.node_id),
+                object_dictionary(cfg, d.name),
                 self.network,
                 send,
                 period_ns=self.period_ns,
@@ -109,7 +115,7 @@ class Simulator:
         self.sensor = InductiveSensor(
             cfg.sensor,
             self.robot,
-            load_od(eds_path("sensor"), cfg.sensor.node_id),
+            object_dictionary(cfg, "sensor"),
             self.network,
             send,
             seed=seed,
@@ -436,6 +442,7 @@ def run_embedded(
         channel=cfg.bus.channel,
         bitrate=cfg.bus.bitrate,
         seed=seed,
+        arbitration=ArbitrationSettings.from_config(cfg),
     )
     sim = Simulator(
         cfg,

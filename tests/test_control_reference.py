@@ -59,7 +59,8 @@ def test_detection_hands_over_and_the_return_ends_at_rest_on_the_estimate() -> N
     assert ref.x_m[0] == pytest.approx(-0.5 + ref.coin_estimate_m, abs=1e-9)
     assert max_jump <= 2.0 * PERIOD_S * 1.0001  # continuous: never faster than the limit
     # it took as long as the planner's model says
-    expected = RuckigReturn(2.0, 2.0, 200.0).time_s(*handover, ref.coin_estimate_m)
+    s0, v0, a0 = (float(x) for x in handover)
+    expected = RuckigReturn(2.0, 2.0, 200.0).time_s(s0, v0, a0, ref.coin_estimate_m)
     assert n + 1 == math.ceil(expected / PERIOD_S - 1e-9)
     assert ref.step(t + 1.0) is Phase.HOLD
 

@@ -39,9 +39,11 @@ class BusLog(can.Listener):
 
     def __init__(self) -> None:
         self.frames: list[tuple[int, bytes]] = []
+        self.counts: dict[int, int] = {}
 
     def on_message_received(self, msg: can.Message) -> None:
         self.frames.append((msg.arbitration_id, bytes(msg.data)))
+        self.counts[msg.arbitration_id] = self.counts.get(msg.arbitration_id, 0) + 1
 
 
 class InjectAt(NullSink):
@@ -79,7 +81,6 @@ def _clear_faults(spec: BusSpec) -> None:
         bus.shutdown()
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("policy", POLICIES)
 @pytest.mark.parametrize("coin", [0.04, 0.25, 0.47])
 def test_trial_finds_the_coin_as_predicted(sim_bus: BusSpec, policy: str, coin: float) -> None:
@@ -240,8 +241,18 @@ def test_cli_json_and_exit_codes(sim_bus: BusSpec) -> None:
     assert p.returncode == 2 and "outside the search interval" in err and "Traceback" not in err
 
 
-def test_ctrl_c_mid_trial_is_a_controlled_stop(sim_bus: BusSpec) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_mid_trial_is_a_controlled_stop(
+    sim_bus: BusSpec, tmp_path: Path, signum: signal.Signals
+) -> None:
+    from tools.mcap_read import read_mcap
+
     port = str(sim_bus.kwargs["port"])
+    mcap = tmp_path / "interrupted.mcap"
+    # a lenient watchdog: this test is about the interruption, not about a loaded machine
+    # stalling the simulator for more than 5 cycles
+    config = tmp_path / "lenient.toml"
+    config.write_text("[control]\nwatchdog_cycles = 100\n", encoding="utf-8")
     bus = open_bus(sim_bus)
     log = BusLog()
     notifier = can.Notifier(bus, [log], 0.05)
@@ -253,20 +264,24 @@ def test_ctrl_c_mid_trial_is_a_controlled_stop(sim_bus: BusSpec) -> None:
             "0.45",
             "--json",
             "--pace",
-            "realtime",
+            "lockstep",
             "-i",
             "socketcand",
             "--port",
             port,
+            "--config",
+            str(config),
+            "--out",
+            str(mcap),
         )
         deadline = time.monotonic() + 60
         # passively count the loop's torque RPDOs (no SDO: the trial talks to sim control)
         torque_cob = CFG.drives[0].rpdo_torque.cob_id  # type: ignore[union-attr]
         while time.monotonic() < deadline:
-            if sum(1 for cob, _ in list(log.frames) if cob == torque_cob) > 400:
+            if log.counts.get(torque_cob, 0) > 400:
                 break
             time.sleep(0.01)
-        p.send_signal(signal.SIGINT)
+        p.send_signal(signum)
         out, err = p.communicate(timeout=60)
     finally:
         notifier.stop()
@@ -278,3 +293,72 @@ def test_ctrl_c_mid_trial_is_a_controlled_stop(sim_bus: BusSpec) -> None:
     assert "interrupted" in err
     assert _disabled(log)
     _assert_arm_stops(sim_bus)  # braked to rest before disabling
+    contents = read_mcap(mcap)  # finalised: reads without recovery
+    assert contents.trial_meta()["policy"] == "certainty-equivalence"
+
+
+def test_dry_run_sends_zero_torque_and_never_enables(sim_bus: BusSpec) -> None:
+    r, log = _with_log(
+        sim_bus,
+        lambda: run_trial(
+            TrialRequest("optimal", 0.3, Pacing.LOCKSTEP, CFG, bus=sim_bus, dry_run=True)
+        ),
+    )
+    assert r.dry_run and not r.found and r.stop_reason is StopReason.NOT_FOUND
+    for d in CFG.drives:
+        assert d.rpdo_torque is not None
+        torques = [data for cob, data in log.frames if cob == d.rpdo_torque.cob_id]
+        assert len(torques) > 1000 and set(torques) == {bytes(2)}
+        sdo_rx = 0x600 + d.node_id  # no enable-operation controlword by SDO (0x6040 = 0x0F)
+        assert not any(
+            cob == sdo_rx and data[1:3] == b"\x40\x60" and data[4] == 0x0F
+            for cob, data in log.frames
+        )
+
+
+def test_recording_to_mcap(sim_bus: BusSpec, tmp_path: Path) -> None:
+    from tools.mcap_read import read_mcap
+
+    out = tmp_path / "trial.mcap"
+    r = run_trial(
+        TrialRequest("bang-bang", 0.2, Pacing.LOCKSTEP, CFG, bus=sim_bus, out_path=str(out))
+    )
+    assert r.found and r.recorder_dropped == 0
+    contents = read_mcap(out)
+    assert len(contents.topics()) >= 3
+    assert contents.trial_meta()["policy"] == "bang-bang"
+
+
+def test_identity_mismatch_refuses_to_enable(sim_bus: BusSpec) -> None:
+    from dataclasses import replace
+
+    from drivers.config import Identity
+    from drivers.errors import IdentityMismatchError
+
+    elbow = replace(CFG.drives[1], identity=Identity(0x1234, 0x5678, 0x1))
+    cfg = replace(CFG, drives=(CFG.drives[0], elbow))
+    with pytest.raises(IdentityMismatchError, match="elbow"):
+        run_trial(TrialRequest("optimal", 0.2, Pacing.LOCKSTEP, cfg, bus=sim_bus))
+
+
+def test_bring_up_writes_the_configured_pdo_transmission_type(sim_bus: BusSpec) -> None:
+    from dataclasses import replace
+
+    from drivers.config import PdoConfig
+
+    shoulder = CFG.drives[0]
+    assert shoulder.tpdo_status is not None
+    status_cob = shoulder.tpdo_status.cob_id
+    every_sync = PdoConfig(status_cob, 1, shoulder.tpdo_status.mapping)
+    cfg = replace(CFG, drives=(replace(shoulder, tpdo_status=every_sync), CFG.drives[1]))
+
+    def ratio(c: SeekerConfig) -> float:
+        r, log = _with_log(
+            sim_bus,
+            lambda: run_trial(TrialRequest("optimal", 0.2, Pacing.LOCKSTEP, c, bus=sim_bus)),
+        )
+        assert r.found
+        return log.counts.get(status_cob, 0) / log.counts[CFG.control.sync_cob_id]
+
+    assert ratio(cfg) == pytest.approx(1.0, abs=0.05)  # status TPDO on every SYNC
+    assert ratio(CFG) == pytest.approx(0.5, abs=0.05)  # back to every 2nd SYNC

@@ -21,6 +21,8 @@ from sim.local_bus import LocalBus
 from sim.simulator import EmbeddedSimulator, run_embedded
 
 DEFAULT = SeekerConfig()
+#: generous: a loaded 2-core machine can delay the simulator's answers by a second
+SDO_TIMEOUT_S = 2.0
 NO_SIMCTL = SimControlConfig(node_id=0)
 
 
@@ -37,7 +39,7 @@ def simulated(hw: SeekerConfig) -> Iterator[tuple[EmbeddedSimulator, LocalBus]]:
 
 def run_probe(hw: SeekerConfig, cfg: SeekerConfig = DEFAULT, **kw: bool) -> ProbeReport:
     with simulated(hw) as (_, bus):
-        return probe(bus, cfg, listen_s=0.25, timeout_s=1.0, **kw)
+        return probe(bus, cfg, listen_s=0.25, timeout_s=SDO_TIMEOUT_S, **kw)
 
 
 def errors(report: ProbeReport) -> dict[FindingKind, list[str]]:
@@ -57,7 +59,7 @@ def with_drive(cfg: SeekerConfig, index: int, drive: DriveConfig) -> SeekerConfi
 
 def test_default_simulator_matches_the_default_configuration() -> None:
     with simulated(DEFAULT) as (emb, bus):
-        report = probe(bus, DEFAULT, listen_s=0.25, timeout_s=1.0)
+        report = probe(bus, DEFAULT, listen_s=0.25, timeout_s=SDO_TIMEOUT_S)
         true_q = emb.simulator.true_state().q_rad
     assert report.ok, [f.message for f in report.findings]
     assert [(n.node_id, n.found) for n in report.nodes] == [
@@ -119,7 +121,7 @@ def test_missing_node_and_the_same_drive_at_another_id() -> None:
 def test_silenced_node_is_missing() -> None:
     with simulated(DEFAULT) as (emb, bus):
         assert emb.simulator.silence_node(3)
-        report = probe(bus, DEFAULT, listen_s=0.25, timeout_s=1.0)
+        report = probe(bus, DEFAULT, listen_s=0.25, timeout_s=SDO_TIMEOUT_S)
     assert list(errors(report)) == [FindingKind.MISSING_NODE]
     assert errors(report)[FindingKind.MISSING_NODE][0].startswith(
         "node 3 (sensor) is not on the bus"
@@ -132,9 +134,9 @@ def test_wrong_pdo_mapping_is_found_and_write_fixes_it() -> None:
     status = PdoConfig(d.tpdo_status.cob_id, 2, ((0x6041, 0, 16), (0x603F, 0, 16)))
     hw = with_drive(DEFAULT, 0, replace(d, tpdo_status=status))
     with simulated(hw) as (emb, bus):
-        report = probe(bus, DEFAULT, listen_s=0.25, timeout_s=1.0)
-        written = probe(bus, DEFAULT, listen_s=0.25, timeout_s=1.0, write=True)
-        again = probe(bus, DEFAULT, listen_s=0.25, timeout_s=1.0)
+        report = probe(bus, DEFAULT, listen_s=0.25, timeout_s=SDO_TIMEOUT_S)
+        written = probe(bus, DEFAULT, listen_s=0.25, timeout_s=SDO_TIMEOUT_S, write=True)
+        again = probe(bus, DEFAULT, listen_s=0.25, timeout_s=SDO_TIMEOUT_S)
         stored = [int(emb.simulator.drives[0].stored(0x1A01, sub)) for sub in (0, 1, 2)]
     assert list(errors(report)) == [FindingKind.PDO_MAPPING_MISMATCH]
     (f,) = [f for f in report.findings if f.kind is FindingKind.PDO_MAPPING_MISMATCH]
@@ -170,10 +172,10 @@ def test_write_sets_the_mode_and_probe_never_changes_nmt_state() -> None:
     with simulated(DEFAULT) as (emb, bus):
         states = [n.nmt_state for n in emb.simulator.nodes]
         modes = [drv.mode for drv in emb.simulator.drives]
-        report = probe(bus, DEFAULT, listen_s=0.25, timeout_s=1.0)
+        report = probe(bus, DEFAULT, listen_s=0.25, timeout_s=SDO_TIMEOUT_S)
         assert [n.nmt_state for n in emb.simulator.nodes] == states
         assert [drv.mode for drv in emb.simulator.drives] == modes == [0, 0]
-        written = probe(bus, DEFAULT, listen_s=0.25, timeout_s=1.0, write=True)
+        written = probe(bus, DEFAULT, listen_s=0.25, timeout_s=SDO_TIMEOUT_S, write=True)
         assert [drv.mode for drv in emb.simulator.drives] == [10, 10]
     assert report.ok and written.ok
     assert written.wrote == [

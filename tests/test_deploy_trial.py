@@ -29,6 +29,8 @@ from tools.trial_runner import TrialRequest, TrialResult, run_trial
 ROOT = Path(__file__).resolve().parents[1]
 SIM_TOML = ROOT / "configs" / "sim.toml"
 DEFAULT = SeekerConfig()
+#: generous: a loaded 2-core machine can delay the simulator's answers by a second
+SDO_TIMEOUT_S = 2.0
 
 #: (text in configs/sim.toml, replacement, expected count): node ids 1/2/3 -> 11/12/13 with
 #: their COB-IDs, 17-bit encoders instead of 20-bit, the elbow encoder counting backwards
@@ -84,8 +86,8 @@ def test_same_trial_runs_unchanged_on_reconfigured_devices(tmp_path: Path) -> No
     assert [d.encoder_counts_per_rev for d in moved.drives] == [131072, 131072]
     # the probe agrees with the rewritten file, and not with the old one
     with simulated(moved) as (_, bus):
-        assert probe(bus, moved, listen_s=0.25, timeout_s=1.0).ok
-        stale = probe(bus, base, listen_s=0.25, timeout_s=1.0)
+        assert probe(bus, moved, listen_s=0.25, timeout_s=SDO_TIMEOUT_S).ok
+        stale = probe(bus, base, listen_s=0.25, timeout_s=SDO_TIMEOUT_S)
     assert {f.node_id for f in stale.findings if f.kind is FindingKind.MISSING_NODE} == {1, 2, 3}
     assert {f.node_id for f in stale.findings if f.kind is FindingKind.UNEXPECTED_NODE} == {
         11,
@@ -150,7 +152,7 @@ def test_bringup_refuses_to_enable_mismatching_hardware(
     assert callable(pose)
     hw: SeekerConfig = pose(DEFAULT)
     with simulated(hw) as (emb, bus):
-        report = probe(bus, DEFAULT, listen_s=0.25, timeout_s=1.0)
+        report = probe(bus, DEFAULT, listen_s=0.25, timeout_s=SDO_TIMEOUT_S)
         bringup = BringUp(DEFAULT, bus, NullSink())
         with pytest.raises(error) as err:
             bringup.start()

@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import selectors
 import signal
+import struct
 import subprocess
 import sys
 import threading
@@ -83,7 +85,7 @@ def _wait_line(proc: subprocess.Popen[str], words: tuple[str, ...], timeout_s: f
                 return line
     finally:
         sel.close()
-    raise AssertionError(f"process {proc.args} printed none of {words} (exit {proc.poll()})")
+    raise AssertionError(f"process {proc.args!r} printed none of {words} (exit {proc.poll()})")
 
 
 class SimProcess:
@@ -175,9 +177,7 @@ class Injector:
 
     def clear(self) -> None:
         """Every fault off, the nominal model, no sensor noise."""
-        self.sim.inject(
-            sensor_miss=False, silence_node=0, drop_rate_permille=0, latency_us=0
-        )
+        self.sim.inject(sensor_miss=False, silence_node=0, drop_rate_permille=0, latency_us=0)
         self.sim.set_model(1.0, 1.0)
         self.sim.set_sensor_noise(0.0)
 
@@ -185,7 +185,7 @@ class Injector:
         """CiA 402 state of both drives (NMT pre-operational first: SDO needs it)."""
         states = []
         for node in self.drives:
-            self.network.send_message(0x000, bytes((0x80, node.id)))
+            self.network.send_message(0x000, bytes((0x80, int(node.id or 0))))
             time.sleep(0.02)
             sw = int(node.sdo[0x6041].raw)
             states.append(state_from_statusword(sw))
@@ -254,22 +254,110 @@ def assert_at_rest(inj: Injector) -> None:
     assert max(abs(w) for w in st.dq_rad_s) < 0.05, st
 
 
-@dataclass
+def assert_nothing_left(sim: SimProcess, threads_before: set[threading.Thread]) -> None:
+    """No process but the shared simulator, no thread the trial started, still running."""
+    assert set(children_of(os.getpid())) <= {sim.proc.pid}
+    deadline = time.monotonic() + 2.0
+    while True:
+        extra = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
+        if not extra or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    assert not extra, f"threads left running: {[t.name for t in extra]}"
+
+
+def rx_times_ns(c: McapContents, cob_id: int) -> list[int]:
+    """Log times of the frames with ``cob_id`` the controller received."""
+    return [
+        m.log_time_ns
+        for m in c.topic("/can/raw")
+        if m.data["id"] == cob_id and m.data["direction"] == "rx"
+    ]
+
+
+def feedback_gaps(c: McapContents) -> int:
+    """Cycles (SYNCs sent) in which a motion TPDO of a drive did not arrive."""
+    syncs = {
+        m.log_time_ns
+        for m in c.topic("/can/raw")
+        if m.data["id"] == CFG.control.sync_cob_id and m.data["direction"] == "tx"
+    }
+    gaps = 0
+    for d in CFG.drives:
+        assert d.tpdo_motion is not None
+        gaps += len(syncs - set(rx_times_ns(c, d.tpdo_motion.cob_id)))
+    return gaps
+
+
+def stop_time_s(message: str) -> float:
+    """The ``at t = X s`` of a one-line stop reason."""
+    m = re.search(r"at t = ([0-9.]+) s", message)
+    assert m is not None, message
+    return float(m.group(1))
+
+
+def burst(ms: int) -> Callable[[Injector], None]:
+    """Start a silence burst with a raw SDO download that expects no answer (the burst
+    swallows the answer: see test_silence_burst_injection_is_confirmed)."""
+
+    def action(inj: Injector) -> None:
+        data = struct.pack("<BHBH2x", 0x2B, 0x2003, 6, ms)
+        inj.network.send_message(0x600 + CFG.sim_control.node_id, data)
+
+    return action
+
+
+#: a trial of the matrix takes a few seconds; after this long it has stalled [s]
+STALL_GUARD_S = 15.0
+
+
+class StallGuard:
+    """Unsticks a stalled trial: after STALL_GUARD_S it silences the drives and the sensor,
+    so that a controller waiting for frames sees none and its watchdog ends the trial."""
+
+    def __init__(self, inj: Injector, after_s: float = STALL_GUARD_S) -> None:
+        self.fired = False
+        self.after_s = after_s
+        self._inj = inj
+        self._timer = threading.Timer(after_s, self._fire)
+        self._timer.daemon = True
+        self._timer.start()
+
+    def _fire(self) -> None:
+        self.fired = True
+        for d in (*CFG.drives, CFG.sensor):
+            with contextlib.suppress(Exception):
+                self._inj.sim.inject(silence_node=d.node_id)
+
+    def cancel(self) -> None:
+        self._timer.cancel()
+        self._timer.join()
+
+
+Check = Callable[[TrialResult, McapContents], None]
+
+
+@dataclass(frozen=True)
 class Scenario:
-    """One row of the matrix."""
+    """One row of the matrix (docs/FAULTS.md)."""
 
     name: str
     reason: StopReason
+    exit_code: int
     #: text the one-line reason must contain
     says: str
     policy: str = "bang-bang"
     coin_s_m: float = 0.3
     pace: Pacing = Pacing.LOCKSTEP
     config: SeekerConfig = CFG
-    #: injector calls before the trial
+    #: injector call before the trial
     before: Callable[[Injector], None] | None = None
     #: (bus time [s], injector call) during the trial
     during: tuple[float, Callable[[Injector], None]] | None = None
+    #: what the MCAP file must show of the fault
+    check: Check | None = None
+    #: wall-clock time after which the trial counts as stalled [s]
+    stall_after_s: float = STALL_GUARD_S
 
 
 def run_scenario(sim: SimProcess, inj: Injector, sc: Scenario, out: Path) -> TrialResult:
@@ -283,11 +371,214 @@ def run_scenario(sim: SimProcess, inj: Injector, sc: Scenario, out: Path) -> Tri
     req = TrialRequest(
         sc.policy, sc.coin_s_m, pace=sc.pace, config=sc.config, bus=sim.spec, out_path=str(out)
     )
-    result = run_trial(req, sink=sink)
+    guard = StallGuard(inj, sc.stall_after_s)
+    try:
+        result = run_trial(req, sink=sink)
+    finally:
+        guard.cancel()
+    assert not guard.fired, (
+        f"the trial stalled for more than {guard.after_s:.0f} s of wall clock and ended only "
+        f"once the drives and the sensor were silenced: {result.stop_message}"
+    )
     if sink is not None:
-        assert sink.fired.is_set(), "the trial ended before the fault was injected"
+        assert sink.fired.is_set(), f"the trial ended before the fault: {result.stop_message}"
         sink.join()
     return result
+
+
+# --------------------------------------------------------------------------- the scenarios
+
+#: the lockstep pacing waits this long for a lost frame in the loss scenarios (see
+#: test_lockstep_timeout_rides_through_two_lost_frames for the default)
+LOSSY = replace(CFG, control=replace(CFG.control, lockstep_timeout_ms=50.0))
+#: realtime pacing without SCHED_FIFO (see test_realtime_pacing_default_configuration)
+RT = replace(CFG, control=replace(CFG.control, rt_priority=0))
+#: a false detection must end the trial well before this
+SHORT = replace(CFG, control=replace(CFG.control, max_trial_s=6.0))
+
+
+def _gaps(at_least: int) -> Check:
+    def check(r: TrialResult, c: McapContents) -> None:
+        assert feedback_gaps(c) >= at_least
+
+    return check
+
+
+def _emcy(r: TrialResult, c: McapContents) -> None:
+    frames = [m.data for m in c.topic("/can/raw") if m.data["id"] == 0x81]
+    assert any(f["direction"] == "rx" and f["data"].startswith("0050") for f in frames)
+
+
+def _silent_elbow(r: TrialResult, c: McapContents) -> None:
+    last = max(rx_times_ns(c, 0x182))
+    assert stop_time_s(r.stop_message) * 1e9 - last > CFG.control.watchdog_cycles * 1e6
+
+
+def _sensor_heartbeat_stopped(r: TrialResult, c: McapContents) -> None:
+    last = max(rx_times_ns(c, 0x703))
+    assert stop_time_s(r.stop_message) * 1e9 - last >= CFG.control.heartbeat_timeout_ms * 1e6
+
+
+def _bootup(r: TrialResult, c: McapContents) -> None:
+    assert any(
+        m.data["id"] == 0x702 and m.data["data"] == "00" and m.data["direction"] == "rx"
+        for m in c.topic("/can/raw")
+    )
+
+
+def _no_edges(r: TrialResult, c: McapContents) -> None:
+    assert c.topic("/sensor/edges") == []
+    assert r.final_error_m is not None and r.final_error_m > CFG.sensor.sensing_radius_m
+
+
+def _chatter(r: TrialResult, c: McapContents) -> None:
+    edges = [m.data["active"] for m in c.topic("/sensor/edges")]
+    assert len(edges) > 4, edges  # a clean pass has 3 (on, off on the way, on at the coin)
+    assert r.final_error_m is not None and r.final_error_m < 0.005
+
+
+def _tracked(r: TrialResult, c: McapContents) -> None:
+    assert r.max_tracking_error_m < CFG.control.max_tracking_error_m
+    assert r.final_error_m is not None and r.final_error_m < 0.005
+    assert c.topic("/trial/summary")[-1].data["result"]["max_tracking_error_m"] < 0.02
+
+
+def _false_detection(r: TrialResult, c: McapContents) -> None:
+    first = c.topic("/sensor/edges")[0]
+    assert first.data["active"] and first.log_time_ns < 0.3e9  # the spurious pulse
+    # the trial may resume and find the real coin, but never claim the spurious spot
+    if r.found:
+        assert r.final_error_m is not None and r.final_error_m < 0.005
+    # it ends soon after the return, not at control.max_trial_s
+    assert r.total_time_s < 4.0 and r.cycles < 4000
+
+
+SHARED = [
+    Scenario("nominal", StopReason.COMPLETED_FOUND, 0, "at rest over the coin", check=_tracked),
+    Scenario(
+        "frame loss 0.1 %",
+        StopReason.COMPLETED_FOUND,
+        0,
+        "at rest over the coin",
+        during=(0.02, lambda i: i.sim.inject(drop_rate_permille=1)),
+        check=_gaps(1),
+    ),
+    Scenario(
+        "frame loss 1 %",
+        StopReason.COMPLETED_FOUND,
+        0,
+        "at rest over the coin",
+        config=LOSSY,
+        during=(0.02, lambda i: i.sim.inject(drop_rate_permille=10)),
+        check=_gaps(5),
+    ),
+    Scenario(
+        "frame loss 5 %",
+        StopReason.COMPLETED_FOUND,
+        0,
+        "at rest over the coin",
+        config=LOSSY,
+        during=(0.02, lambda i: i.sim.inject(drop_rate_permille=50)),
+        check=_gaps(50),
+        stall_after_s=45.0,
+    ),
+    *[
+        Scenario(
+            f"silence burst {ms} ms",
+            StopReason.COMPLETED_FOUND,
+            0,
+            "at rest over the coin",
+            during=(0.2, burst(ms)),
+            check=_gaps(1),
+        )
+        for ms in (2, 5, 50)
+    ],
+    Scenario(
+        "silence burst 50 ms, realtime",
+        StopReason.WATCHDOG,
+        1,
+        "drive sent no feedback",
+        pace=Pacing.REALTIME,
+        config=RT,
+        during=(0.2, burst(50)),
+    ),
+    Scenario(
+        "added latency 1 ms",
+        StopReason.COMPLETED_FOUND,
+        0,
+        "at rest over the coin",
+        during=(0.02, lambda i: i.sim.inject(latency_us=1000)),
+        check=_tracked,
+    ),
+    Scenario(
+        "drive goes silent",
+        StopReason.WATCHDOG,
+        1,
+        "watchdog: elbow drive sent no feedback",
+        during=(0.2, lambda i: i.sim.inject(silence_node=2)),
+        check=_silent_elbow,
+    ),
+    Scenario(
+        "drive fault (EMCY)",
+        StopReason.EMCY,
+        1,
+        "EMCY from shoulder: error code 0x5000",
+        during=(0.2, lambda i: i.sim.inject(drive_fault=1)),
+        check=_emcy,
+    ),
+    Scenario(
+        "heartbeat stops",
+        StopReason.HEARTBEAT_LOST,
+        1,
+        "heartbeat lost: sensor",
+        policy="optimal",
+        coin_s_m=0.45,
+        during=(0.02, lambda i: i.sim.inject(silence_node=3)),
+        check=_sensor_heartbeat_stopped,
+    ),
+    Scenario(
+        "node reboot",
+        StopReason.NODE_REBOOT,
+        1,
+        "node reboot: elbow sent a boot-up message",
+        during=(0.2, lambda i: i.sim.inject(reboot_node=2)),
+        check=_bootup,
+    ),
+    Scenario(
+        "sensor misses the coin",
+        StopReason.NOT_FOUND,
+        0,
+        "not found: reached the end of the path",
+        before=lambda i: i.sim.inject(sensor_miss=True),
+        check=_no_edges,
+    ),
+    Scenario(
+        "false trigger",
+        StopReason.NOT_FOUND,
+        0,
+        "",
+        config=SHORT,
+        during=(0.1, lambda i: i.sim.inject(false_trigger=True)),
+        check=_false_detection,
+    ),
+    Scenario(
+        "chatter at the switching distance",
+        StopReason.COMPLETED_FOUND,
+        0,
+        "at rest over the coin",
+        before=lambda i: i.sim.set_sensor_noise(0.002),
+        check=_chatter,
+    ),
+    Scenario(
+        "model error: mass +20 %, friction x3",
+        StopReason.COMPLETED_FOUND,
+        0,
+        "at rest over the coin",
+        policy="optimal",
+        before=lambda i: i.sim.set_model(1.2, 3.0),
+        check=_tracked,
+    ),
+]
 
 
 @pytest.fixture(scope="module")
@@ -296,8 +587,10 @@ def shared_sim() -> Iterator[SimProcess]:
     try:
         yield sim
     finally:
-        assert sim.alive(), "the shared simulator died during the matrix"
-        assert sim.stop() == 0
+        alive = sim.alive()
+        code = sim.stop()
+        assert alive, "the shared simulator died during the matrix"
+        assert code == 0
 
 
 @pytest.fixture(scope="module")
@@ -307,3 +600,258 @@ def injector(shared_sim: SimProcess) -> Iterator[Injector]:
         yield inj
     finally:
         inj.close()
+
+
+@pytest.mark.parametrize("sc", SHARED, ids=[s.name for s in SHARED])
+def test_fault_matrix(
+    sc: Scenario, shared_sim: SimProcess, injector: Injector, tmp_path: Path
+) -> None:
+    threads = set(threading.enumerate())
+    out = tmp_path / "trial.mcap"
+    with listening(injector) as log:
+        result = run_scenario(shared_sim, injector, sc, out)
+        if not result.stop_reason.completed:
+            # a drive the controller left enabled trips its communication-loss reaction
+            time.sleep(max(d.comm_timeout_ms for d in CFG.drives) / 1e3 + 0.2)
+    if "0x8130" not in result.stop_message:
+        comm_loss = [hex(cob) for cob, data in log.emcy if data[:2] == b"\x30\x81"]
+        assert not comm_loss, f"drives {comm_loss} were left enabled after: {result.stop_message}"
+    injector.clear()  # un-silence before asking the drives
+    if sc.reason is StopReason.NOT_FOUND and sc.name == "false trigger":
+        # a false detection is not a coin: whatever the controller does, never "found here"
+        assert result.stop_reason is not StopReason.TIMEOUT, result.stop_message
+    else:
+        assert result.stop_reason is sc.reason, result.stop_message
+        assert result.exit_code == sc.exit_code
+        assert sc.says in result.stop_message
+        mcap_fault(out, sc.reason)
+    contents = read_mcap(out)
+    if sc.check is not None:
+        sc.check(result, contents)
+    if result.stop_reason.completed:
+        assert_at_rest(injector)
+    assert_disabled(injector)
+    assert_nothing_left(shared_sim, threads)
+
+
+# --------------------------------------------------------------------------- processes die
+
+
+class FrameLog(can.Listener):
+    """Counts SYNCs and keeps the EMCY frames seen on the injector's bus."""
+
+    def __init__(self) -> None:
+        self.syncs = 0
+        self.emcy: list[tuple[int, bytes]] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.arbitration_id == CFG.control.sync_cob_id:
+            self.syncs += 1
+        elif 0x81 <= msg.arbitration_id <= 0xFF:
+            self.emcy.append((msg.arbitration_id, bytes(msg.data)))
+
+
+@contextlib.contextmanager
+def listening(inj: Injector) -> Iterator[FrameLog]:
+    """A FrameLog on the injector's bus for the duration of the context."""
+    log = FrameLog()
+    notifier = inj.network.notifier
+    assert notifier is not None
+    notifier.add_listener(log)
+    try:
+        yield log
+    finally:
+        notifier.remove_listener(log)
+
+
+def _wait_for(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
+    end = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.01)
+
+
+def _trial_cli(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "trial",
+            "--policy",
+            "bang-bang",
+            "--coin",
+            "0.3",
+            *args,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+        cwd=ROOT,
+    )
+
+
+def test_simulator_killed_mid_trial(tmp_path: Path) -> None:
+    """SIGKILL of the simulator process: the controller ends with a bus error, exit 1."""
+    threads = set(threading.enumerate())
+    sim = SimProcess()
+    out = tmp_path / "trial.mcap"
+    try:
+        sink = TriggerSink(0.3, sim.kill)
+        req = TrialRequest("bang-bang", 0.3, bus=sim.spec, out_path=str(out))
+        result = run_trial(req, sink=sink)
+        sink.join()
+    finally:
+        sim.stop()
+    assert not sim.alive()
+    assert result.stop_reason is StopReason.BUS_ERROR, result.stop_message
+    assert result.exit_code == 1
+    assert result.stop_message.startswith("bus error at t = ")
+    assert stop_time_s(result.stop_message) >= 0.3
+    assert result.final_error_m is None  # nobody left to ask
+    mcap_fault(out, StopReason.BUS_ERROR)
+    assert children_of(os.getpid()) == []
+    assert_nothing_left(sim, threads)
+
+
+def test_controller_killed_drives_fall_back_on_their_own(
+    shared_sim: SimProcess, injector: Injector, tmp_path: Path
+) -> None:
+    """SIGKILL of ``seeker trial`` mid-trial: both drives detect the communication loss
+    (EMCY 0x8130 within comm_timeout_ms) and end in FAULT, torque off; the MCAP file of the
+    killed process reads back in recover mode."""
+    injector.clear()
+    out = tmp_path / "killed.mcap"
+    with listening(injector) as log:
+        proc = _trial_cli("--port", str(shared_sim.port), "--out", str(out))
+        _wait_for(lambda: log.syncs > 300, 60.0, "300 SYNCs of the trial")
+        killed_at = time.monotonic()
+        proc.kill()
+        proc.communicate(timeout=10.0)
+        timeout_s = max(d.comm_timeout_ms for d in CFG.drives) / 1e3
+        _wait_for(
+            lambda: {cob for cob, data in log.emcy if data[:2] == b"\x30\x81"} >= {0x81, 0x82},
+            timeout_s + 2.0,
+            "EMCY 0x8130 from both drives",
+        )
+        reaction_s = time.monotonic() - killed_at
+    assert proc.returncode == -signal.SIGKILL
+    assert timeout_s * 0.9 <= reaction_s <= timeout_s + 2.0
+    assert injector.drive_states() == [DriveState.FAULT, DriveState.FAULT]
+    c = read_mcap(out, recover=True)
+    assert not c.complete and c.stopped_because
+    assert len(c.topic("/joint_states")) > 200
+    assert any(m.data["message"].startswith("trial started") for m in c.topic("/log"))
+    assert children_of(os.getpid()) == [shared_sim.proc.pid]
+
+
+def test_controller_sigterm_mid_trial_is_a_controlled_stop(
+    shared_sim: SimProcess, injector: Injector, tmp_path: Path
+) -> None:
+    """SIGTERM of ``seeker trial``: brake to rest, drives disabled, exit 130, one line."""
+    injector.clear()
+    out = tmp_path / "term.mcap"
+    with listening(injector) as log:
+        proc = _trial_cli("--port", str(shared_sim.port), "--out", str(out), "--json")
+        _wait_for(lambda: log.syncs > 300, 60.0, "300 SYNCs of the trial")
+        proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=30.0)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    lines = [ln for ln in stderr.splitlines() if ln.startswith("seeker trial:")]
+    assert len(lines) == 1 and "interrupted by the operator" in lines[0], stderr
+    assert '"stop_reason": "interrupted"' in stdout
+    assert_at_rest(injector)
+    assert_disabled(injector)
+    mcap_fault(out, StopReason.INTERRUPTED)
+    assert children_of(os.getpid()) == [shared_sim.proc.pid]
+
+
+def test_embedded_simulator_does_not_outlive_a_killed_trial(tmp_path: Path) -> None:
+    """``seeker trial`` without a bus starts its own simulator; when the trial process is
+    killed (SIGKILL: no cleanup possible) that simulator must not keep running."""
+    proc = _trial_cli("--out", str(tmp_path / "t.mcap"))
+    sims: list[int] = []
+    try:
+        _wait_for(lambda: bool(children_of(proc.pid)), 30.0, "the embedded simulator")
+        sims = children_of(proc.pid)
+        cmd = Path(f"/proc/{sims[0]}/cmdline").read_bytes().split(b"\0")
+        port = int(cmd[cmd.index(b"--port") + 1])
+        bus = None
+        end = time.monotonic() + 60.0
+        while bus is None:
+            try:
+                bus = open_bus(socketcand_spec("127.0.0.1", port, CFG.bus.channel))
+            except Exception:
+                if time.monotonic() > end:
+                    raise
+                time.sleep(0.1)
+        log = FrameLog()
+        notifier = can.Notifier(bus, [log], 0.05)
+        try:
+            _wait_for(lambda: log.syncs > 300, 60.0, "300 SYNCs of the trial")
+            proc.kill()
+            proc.communicate(timeout=10.0)
+        finally:
+            notifier.stop(1.0)
+            bus.shutdown()
+
+        def gone() -> bool:
+            return not any(Path(f"/proc/{pid}").exists() and _alive(pid) for pid in sims)
+
+        end = time.monotonic() + 5.0
+        while not gone() and time.monotonic() < end:
+            time.sleep(0.05)
+        assert gone(), f"simulator process(es) {sims} still running after the trial was killed"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10.0)
+        for pid in sims:  # never leave a stray simulator behind, whatever the outcome
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+# --------------------------------------------------------------------------- fault plumbing
+
+
+def test_silence_burst_injection_is_confirmed(shared_sim: SimProcess, injector: Injector) -> None:
+    """Starting a burst over SDO must be answered: the burst may not swallow the answer to the
+    write that started it (else the client retries, restarting the burst, and fails)."""
+    injector.clear()
+    t0 = time.monotonic()
+    injector.sim.inject(silence_burst_ms=5)
+    assert time.monotonic() - t0 < 0.25  # answered at once, not after SDO retries
+
+
+def test_lockstep_timeout_rides_through_two_lost_frames() -> None:
+    """In lockstep a lost SYNC or TPDO costs one lockstep timeout of wall clock with no SYNC on
+    the bus; two in a row must stay inside the drives' communication-loss timeout, or 1 %
+    frame loss ends trials with EMCY 0x8130 (the loss scenarios above use 50 ms)."""
+    c = CFG.control
+    for d in CFG.drives:
+        assert 2 * c.lockstep_timeout_ms < d.comm_timeout_ms, (
+            f"control.lockstep_timeout_ms = {c.lockstep_timeout_ms} vs "
+            f"nodes.{d.name}.comm_timeout_ms = {d.comm_timeout_ms}"
+        )
+
+
+def test_realtime_pacing_default_configuration(
+    shared_sim: SimProcess, injector: Injector, tmp_path: Path
+) -> None:
+    """The default configuration is the simulator's: a realtime trial on it must complete."""
+    sc = Scenario("realtime", StopReason.COMPLETED_FOUND, 0, "", pace=Pacing.REALTIME)
+    result = run_scenario(shared_sim, injector, sc, tmp_path / "rt.mcap")
+    assert result.stop_reason is StopReason.COMPLETED_FOUND, (
+        f"{result.stop_message} (rt features {result.rt_features})"
+    )

@@ -1,14 +1,13 @@
 """tools.campaign / seeker campaign: planning, parallel execution, resume, summaries.
 
-Most tests inject :func:`fake_trial` (the model plus seeded noise, with a small MCAP file
-written by the real recorder) so they run in seconds; the last one runs real trials on the
-embedded simulator when tools.trial_runner is available.
+The tests inject :func:`fake_trial` (the model plus seeded noise, with a small MCAP file
+written by the real recorder) so they run in seconds; tests/test_log_campaign_real.py runs
+real trials on the embedded simulator.
 """
 
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import math
 import random
@@ -291,33 +290,3 @@ def test_cli_bad_input_exits_2_with_a_message(
     assert "dask://HOST:PORT" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli_main(["campaign", "--targets", "0", "--out", str(tmp_path)])
-
-
-# --------------------------------------------------------------------------- real trials
-
-
-def _real_trials_available() -> bool:
-    from tools.cli import COMMANDS
-
-    return importlib.util.find_spec("tools.trial_runner") is not None and "sim" in COMMANDS
-
-
-@pytest.mark.slow
-@pytest.mark.skipif(
-    not _real_trials_available(),
-    reason="real trials need tools.trial_runner and the embedded simulator "
-    "(`seeker sim`), which are not available yet",
-)
-def test_real_campaign_ratios_are_consistent_with_the_model(tmp_path: Path) -> None:
-    p = plan_campaign(POLICIES, 10, 1, 11, False, CFG)
-    out = run_campaign(p, tmp_path, cfg=CFG, workers=2, progress=False)
-    assert not out.failed, out.failed
-    s = out.summary["policies"]
-    assert s["optimal"]["n_found"] == 10
-    for name in ("bang-bang", "certainty-equivalence"):
-        e = s[name]
-        assert e["n_found"] == 10
-        # the measured ratio agrees with the model's ratio at the same coins within 3 SE
-        model_at_coins = e["model_mean_at_targets_s"] / s["optimal"]["model_mean_at_targets_s"]
-        assert abs(e["ratio_to_optimal"] - model_at_coins) <= 3 * e["ratio_sem"] + 0.01
-        assert abs(e["ratio_to_optimal"] - e["model_ratio_to_optimal"]) <= 3 * e["ratio_sem"] + 0.01

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -9,6 +10,7 @@ import random
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -119,15 +121,19 @@ def _cycle(rec: Any, k: int, q: tuple[float, float] = (0.1, 0.2), phase: str = "
     )
 
 
-@pytest.fixture(scope="module")
+WRITERS = ("thread", "process")
+
+
+@pytest.fixture(scope="module", params=WRITERS)
 def recorded(
-    tmp_path_factory: pytest.TempPathFactory,
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 ) -> tuple[Path, list[tuple[int, int, bytes, bool]]]:
-    """A recording of 400 cycles with CAN traffic, events, segments, an edge and a summary."""
+    """A recording of 400 cycles with CAN traffic, events, segments, an edge and a summary,
+    by each writer (thread and process)."""
     path = tmp_path_factory.mktemp("rec") / "trial.mcap"
     rng = random.Random(7)
     frames: list[tuple[int, int, bytes, bool]] = []
-    with open_recorder(str(path), CFG, META, kinematics=_kin()) as rec:
+    with open_recorder(str(path), CFG, META, kinematics=_kin(), writer=request.param) as rec:
         rec.event(0, LogLevel.INFO, "bring-up: drives enabled")
         rec.segments(
             0,
@@ -305,9 +311,10 @@ def test_task_segments_edges_log_and_summary_are_decoded(recorded: Any) -> None:
     assert meta["policy"] == "optimal" and meta["coin_xy_m"] == META["coin_xy_m"]
 
 
-def test_a_full_queue_drops_and_counts_never_blocks(tmp_path: Path) -> None:
+@pytest.mark.parametrize("writer", WRITERS)
+def test_a_full_queue_drops_and_counts_never_blocks(tmp_path: Path, writer: str) -> None:
     path = tmp_path / "drops.mcap"
-    rec = open_recorder(str(path), CFG, META, kinematics=_kin(), queue_capacity=16)
+    rec = open_recorder(str(path), CFG, META, kinematics=_kin(), queue_capacity=16, writer=writer)
     n = 20_000
     for k in range(n):
         rec.can_frame(k, 0x181, b"\x00\x01", True)
@@ -329,8 +336,11 @@ def test_switch_interval_is_lowered_while_open_and_restored(tmp_path: Path) -> N
     assert sys.getswitchinterval() == pytest.approx(before)
 
 
-def test_close_is_idempotent_and_late_calls_are_counted_not_raised(tmp_path: Path) -> None:
-    rec = open_recorder(str(tmp_path / "c.mcap"), CFG, META, kinematics=_kin())
+@pytest.mark.parametrize("writer", WRITERS)
+def test_close_is_idempotent_and_late_calls_are_counted_not_raised(
+    tmp_path: Path, writer: str
+) -> None:
+    rec = open_recorder(str(tmp_path / "c.mcap"), CFG, META, kinematics=_kin(), writer=writer)
     _cycle(rec, 0)
     first = rec.close()
     assert rec.state is RecorderState.CLOSED
@@ -351,6 +361,29 @@ def test_bad_options_are_refused_with_the_key_named(tmp_path: Path) -> None:
         open_recorder(str(tmp_path / "y.mcap"), CFG, {"coin_xy_m": [0, 0]}, kinematics=_kin())
     with pytest.raises(ConfigError, match="--out"):
         open_recorder(str(tmp_path), CFG, META, kinematics=_kin())
+    with pytest.raises(ConfigError, match="--out"):
+        open_recorder(str(tmp_path), CFG, META, kinematics=_kin(), writer="process")
+    with pytest.raises(ConfigError, match="writer"):
+        open_recorder(str(tmp_path / "w.mcap"), CFG, META, kinematics=_kin(), writer="fiber")
+
+
+def test_both_writers_write_the_same_messages(tmp_path: Path) -> None:
+    def record(writer: str) -> list[tuple[str, int, int, Any]]:
+        path = tmp_path / f"{writer}.mcap"
+        with open_recorder(str(path), CFG, META, kinematics=_kin(), writer=writer) as rec:
+            rec.event(0, LogLevel.INFO, "start")
+            for k in range(300):
+                rec.can_frame(k * 1000, 0x181 + k % 3, bytes(range(k % 9)), k % 2 == 0)
+                _cycle(rec, k, (0.01 * k, -0.02 * k), ("search", "return", "hold")[k // 100])
+                if k == 150:
+                    rec.sensor_edge(k * 1000, True, 150, 0.15)
+                    rec.can_frame(k * 1000, 0x7E5, bytes(12), True)  # longer than 8: side path
+            rec.summary(300_000, {"found": True})
+        return [(m.topic, m.log_time_ns, m.sequence, m.data) for m in read_mcap(path).messages]
+
+    thread, process = record("thread"), record("process")
+    assert len(thread) > 900
+    assert process == thread
 
 
 # --------------------------------------------------------------------------- damaged files
@@ -400,7 +433,7 @@ from drivers.config import SeekerConfig
 from tools.recorder import PlanarKinematics, install_signal_finaliser, open_recorder
 meta = {"policy": "optimal", "coin_xy_m": [0.0, 0.45],
                     "path_points_m": [[-0.5, 0.45], [0.5, 0.45]], "sensing_radius_m": 0.015}
-rec = open_recorder(sys.argv[1], SeekerConfig(), meta,
+rec = open_recorder(sys.argv[1], SeekerConfig(), meta, writer=sys.argv[3],
                     kinematics=PlanarKinematics.from_link_lengths(0.3, 0.45))
 if sys.argv[2] == "finalise":
     install_signal_finaliser(rec)
@@ -420,10 +453,12 @@ while True:  # a 1 kHz loop on the wall clock: bus time == wall time since start
 """
 
 
-def _run_child(path: Path, mode: str, until_cycle: int, sig: int) -> tuple[int, int]:
+def _run_child(
+    path: Path, mode: str, until_cycle: int, sig: int, writer: str = "thread"
+) -> tuple[int, int]:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.Popen(
-        [sys.executable, "-c", _CHILD, str(path), mode],
+        [sys.executable, "-c", _CHILD, str(path), mode, writer],
         cwd=ROOT,
         env=env,
         stdout=subprocess.PIPE,
@@ -461,6 +496,23 @@ def test_sigkill_leaves_all_but_the_last_second_recoverable(tmp_path: Path) -> N
     # the child had run at least last_cycle ms of bus (= wall) time when it was killed
     assert cycles[-1] >= last_cycle - 1000
     assert len(contents.topic("/can/raw")) >= len(cycles) - 1
+
+
+@pytest.mark.slow
+def test_sigkill_of_the_owner_still_finalises_with_the_process_writer(tmp_path: Path) -> None:
+    path = tmp_path / "killed_owner.mcap"
+    last_cycle, rc = _run_child(path, "plain", 1500, signal.SIGKILL, writer="process")
+    assert rc == -signal.SIGKILL
+    end = time.monotonic() + 30
+    while time.monotonic() < end:  # the orphaned writer drains the ring and finalises
+        with contextlib.suppress(McapReadError):
+            contents = read_mcap(path)
+            break
+        time.sleep(0.1)
+    else:
+        pytest.fail("the writer process did not finalise the file")
+    cycles = [m.log_time_ns // 1_000_000 for m in contents.topic("/joint_states")]
+    assert cycles == list(range(len(cycles))) and cycles[-1] >= last_cycle
 
 
 @pytest.mark.slow
@@ -503,3 +555,18 @@ def test_signed_speed_follows_the_tangent_of_a_turning_path(tmp_path: Path) -> N
             rec.cycle(k, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0), x, x, v, v, 0.0, "search")
     speeds = [m.data["speed_act_mps"] for m in read_mcap(path).topic("/task")]
     assert speeds == pytest.approx([0.3, 0.3, 0.3, -0.2])
+
+
+def test_process_writer_reassembles_long_items_across_the_ring_wrap(tmp_path: Path) -> None:
+    path = tmp_path / "long.mcap"
+    texts = [f"{i:04d}:" + "x" * (500 + 37 * (i % 11)) for i in range(300)]  # 4-7 pieces each
+    rec = open_recorder(
+        str(path), CFG, META, kinematics=_kin(), writer="process", queue_capacity=64
+    )
+    for i, text in enumerate(texts):
+        rec.event(i, LogLevel.INFO, text)
+    stats = rec.close()
+    logged = [m.data["message"] for m in read_mcap(path).topic("/log")][:-1]  # minus "closed"
+    assert len(logged) + stats.dropped == len(texts)
+    assert all(texts[int(t[:4])] == t for t in logged)
+    assert len(logged) > 0

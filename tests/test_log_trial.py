@@ -163,8 +163,10 @@ def test_sigkill_mid_trial_leaves_a_recoverable_file(tmp_path: Path) -> None:
     if c.complete:  # the loop had stopped (e.g. watchdog on a loaded machine) before the kill
         reasons = [m.data["result"].get("stop_reason") for m in c.topic("/trial/summary")]
         pytest.skip(f"the trial had ended and finalised its file before the kill: {reasons}")
-    cycles = [m.log_time_ns // CFG.control.period_ns for m in c.topic("/joint_states")]
-    assert cycles == list(range(len(cycles)))
+    # nothing lost before the cut: the recorder numbers its messages 0, 1, 2, ...
+    assert [m.sequence for m in c.messages] == list(range(len(c.messages)))
+    times = [m.log_time_ns for m in c.topic("/joint_states")]
+    assert times == sorted(times)
     # realtime pacing: bus time advances with the wall clock. When the file first held
     # 60 kB the loop was running; the data of all but the last second before the kill are there
-    assert len(cycles) * CFG.control.period_ns * 1e-9 >= (t_kill - t_seen) - 1.0
+    assert times[-1] * 1e-9 >= (t_kill - t_seen) - 1.0

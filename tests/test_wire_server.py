@@ -109,9 +109,15 @@ def _exchange_in_two_processes(bus_kwargs: dict[str, object], n: int) -> None:
         assert not extra
 
 
+#: the transport tests below send bursts far beyond what 1 Mbit/s carries (thousands of
+#: frames in a few ms); they test the TCP transport, so the bus carries any load. The
+#: arbitration model (a saturated bus) is tested in tests/test_wire_load.py.
+UNLIMITED = None
+
+
 def test_two_stock_socketcand_clients_in_separate_processes_lose_nothing() -> None:
     n = 3000
-    with BusServer(port=0) as srv:
+    with BusServer(port=0, arbitration=UNLIMITED) as srv:
         kwargs: dict[str, object] = {
             "interface": "socketcand",
             "channel": "vcan0",
@@ -154,7 +160,7 @@ def _vcan_reason() -> str | None:
 def bus_pair(request: pytest.FixtureRequest) -> Iterator[tuple[can.BusABC, can.BusABC]]:
     kind = request.param
     if kind == "socketcand":
-        srv = BusServer(port=0)
+        srv = BusServer(port=0, arbitration=UNLIMITED)
         srv.start()
         a, b = _socketcand(srv.port), _socketcand(srv.port)
         yield a, b
@@ -491,7 +497,7 @@ def test_server_binds_loopback_by_default_and_reports_busy_ports() -> None:
 
 
 def _run_with_drop(seed: int, n: int) -> list[Frame]:
-    with BusServer(port=0) as srv:
+    with BusServer(port=0, arbitration=UNLIMITED) as srv:
         a, b = _socketcand(srv.port), _socketcand(srv.port)
         try:
             srv.set_faults(drop_rate=0.3, seed=seed)

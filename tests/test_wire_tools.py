@@ -158,6 +158,51 @@ def test_seeker_bus_serves_reports_and_stops_on_ctrl_c() -> None:
 def test_seeker_bus_rejects_bad_values(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bus", "--drop-rate", "2"]) == 2
     assert "--drop-rate" in capsys.readouterr().err
+    assert main(["bus", "--max-pending", "0"]) == 2
+    assert "--max-pending" in capsys.readouterr().err
+
+
+def test_seeker_bus_reports_who_was_throttled() -> None:
+    """A client that floods a saturated bus is named in the final report with its drops."""
+    from sim.traffic import RawPeer, send_element
+
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, "-m", "tools.cli", "bus", "--port", "0", "--stats-interval", "0"]
+    proc = subprocess.Popen(
+        [*cmd, "--max-pending", "4"],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        first = proc.stdout.readline()
+        port = int(first.split("127.0.0.1:")[1].split()[0])
+        assert "arbitration: on" in proc.stdout.readline()
+        rx = RawPeer(port, "rx")
+        flood = RawPeer(port, "flood", raw=False)
+        n = 200  # 27 ms of a 1 Mbit/s bus in one write: the window passes ~7, 4 wait
+        flood.send(
+            b"".join(send_element(0x7F0, i.to_bytes(4, "little") + bytes(4)) for i in range(n))
+        )
+        deadline = time.monotonic() + 5
+        while len(rx.seen.get(0x7F0, [])) < 8 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.2)
+        got = rx.seen.get(0x7F0, [])
+        address = flood.address
+        rx.close()
+        flood.close()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert got == sorted(got) and 0 < len(got) < n
+    assert f"throttled {n - len(got)} frames from {address}" in out
 
 
 def test_seeker_dump_filters(capsys: pytest.CaptureFixture[str]) -> None:

@@ -26,6 +26,7 @@ COMMANDS: dict[str, str] = {
     "trial": "tools.cmd_trial",
     "campaign": "tools.cmd_campaign",
     "report": "tools.cmd_report",
+    "bench": "tools.cmd_bench",
 }
 
 EXIT_OK = 0

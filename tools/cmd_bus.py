@@ -37,6 +37,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--delay-ms", type=float, default=0.0, help="fault: deliver every frame this much later"
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the drop-rate RNG")
+    parser.add_argument(
+        "--no-arbitration",
+        action="store_true",
+        help="carry any load (default: the bitrate is enforced; lowest CAN id first)",
+    )
+    parser.add_argument(
+        "--max-pending",
+        type=int,
+        default=256,
+        metavar="N",
+        help="frames a client may have waiting on a saturated bus; the excess is dropped",
+    )
     parser.add_argument("--config", default=None, metavar="FILE", help="seeker TOML configuration")
 
 
@@ -48,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from drivers.budget import budget_from_config
     from drivers.config import load_config
     from drivers.errors import ConfigError
+    from sim.arbitration import ArbitrationSettings
     from sim.bus_server import BusServer
 
     cfg = load_config(args.config)
@@ -67,10 +80,22 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--drop-rate", args.drop_rate, "a probability 0..1")
     if not 0.0 <= args.delay_ms <= 10_000:
         raise ConfigError("--delay-ms", args.delay_ms, "0..10000 ms")
+    if args.max_pending < 1:
+        raise ConfigError("--max-pending", args.max_pending, "at least 1 frame per client")
+    arbitration = (
+        None if args.no_arbitration else ArbitrationSettings.from_config(cfg, args.max_pending)
+    )
     signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops it as cleanly as Ctrl-C
     if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # started in the background
         signal.signal(signal.SIGINT, _interrupt)
-    server = BusServer(host=host, port=port, channel=channel, bitrate=bitrate, seed=args.seed)
+    server = BusServer(
+        host=host,
+        port=port,
+        channel=channel,
+        bitrate=bitrate,
+        seed=args.seed,
+        arbitration=arbitration,
+    )
     server.start()
     try:
         server.set_faults(drop_rate=args.drop_rate, delay_s=args.delay_ms / 1e3)
@@ -78,6 +103,15 @@ def run(args: argparse.Namespace) -> int:
             f"seeker bus: socketcand on {host}:{server.port} channel {channel}, {bitrate} bit/s",
             flush=True,
         )
+        if arbitration is None:
+            print("arbitration: off (any load is carried)", flush=True)
+        else:
+            print(
+                f"arbitration: on at {bitrate} bit/s, lowest CAN id first; bursts up to "
+                f"{arbitration.window_s * 1e3:g} ms pass unqueued; a client's excess beyond "
+                f"{arbitration.max_pending} waiting frames is dropped",
+                flush=True,
+            )
         print(budget_from_config(cfg).table(), flush=True)
         server.stats()
         try:
@@ -95,7 +129,10 @@ def run(args: argparse.Namespace) -> int:
         server.stop()
     print(
         f"seeker bus: stopped; {final.frames_total} frames, {final.dropped_total} dropped, "
-        f"{final.bad_total} bad, {final.clients_dropped} clients kicked",
+        f"{final.bad_total} bad, {final.clients_dropped} clients kicked, "
+        f"{final.throttled_total} throttled",
         flush=True,
     )
+    for name, count in final.throttled_by_client:
+        print(f"  throttled {count} frames from {name} (its transmit queue was full)", flush=True)
     return 0

@@ -15,9 +15,14 @@ URDF's joint placements and the measured joint angles, at most every ``tf_period
 time) and ``/scene`` (foxglove.SceneUpdate: the path, the coin, the sensing disc, the links).
 MCAP log and publish times are the integer-nanosecond bus times the caller passes.
 
-:meth:`McapRecorder.close` drains the queue and finalises the file (summary section and
-footer); it is idempotent and may be called from a signal handler
-(:func:`install_signal_finaliser`).
+:class:`McapProcessRecorder` (``open_recorder(..., writer="process")``) is the same sink and
+file with the writer in a child process fed through a shared-memory ring, so the cycle's
+interpreter shares no GIL with the JSON/MCAP work, and a SIGKILLed owner still gets a
+finalised file (the child notices and finishes). Both share :class:`_TrialEncoder`, the one
+place where messages are built.
+
+``close()`` drains and finalises the file (summary section and footer); it is idempotent
+and may be called from a signal handler (:func:`install_signal_finaliser`).
 """
 
 from __future__ import annotations
@@ -26,8 +31,12 @@ import contextlib
 import itertools
 import json
 import math
+import os
+import pickle
 import signal
+import struct
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
@@ -309,29 +318,13 @@ def _restore_switch_interval() -> None:
 # --------------------------------------------------------------------------- the recorder
 
 
-class McapRecorder:
-    """A TelemetrySink that writes one MCAP file per trial (see the module docstring).
+class _TrialEncoder:
+    """Turns telemetry items into JSON messages and writes them with ``mcap.writer.Writer``.
 
-    Args:
-        path: the MCAP file to create (parent directories are created).
-        cfg: the setup (joint names, URDF for the transforms, sensing radius).
-        meta: trial description: "policy", "coin_s_m", "coin_xy_m" [x, y], "path_points_m"
-            (polyline [[x, y], ...]), "sensing_radius_m"; optional "coin_diameter_m"; any other
-            JSON-serialisable keys are stored in the file's metadata record "seeker.trial".
-        kinematics: transform placements; None reads them from cfg's URDF.
-        queue_capacity: bounded queue length (items); beyond it telemetry is dropped and counted.
-        chunk_size_bytes: MCAP chunk size (uncompressed bytes).
-        flush_interval_s: the writer finishes the chunk and flushes the file at least this often
-            (wall time) while data arrives.
-        tf_period_ns: bus-time interval between /tf messages (0 = every cycle).
-        compress: zstd chunk compression (when the zstandard module is present).
-        switch_interval_s: while recorders are open, the interpreter's thread switch interval
-            (``sys.setswitchinterval``) is lowered to this, so that the cycle waits at most
-            about this long for the GIL when the writer thread holds it (CPython's default,
-            5 ms, would make a 1 kHz loop miss deadlines); None leaves it alone. The previous
-            value is restored when the last recorder closes.
-        yield_every: the writer releases the GIL (``time.sleep(0)``) after every this many
-            items (a power of two; 0 = never), so that the cycle rarely waits for it.
+    Items are the tuples the sink methods build (``(_Kind.CAN, ts_ns, ...)``); the writer
+    side (a thread or a process) owns one encoder and calls :meth:`handle` for each, then
+    :meth:`finish`. Opening the file raises ConfigError naming ``--out`` when it cannot be
+    created.
     """
 
     def __init__(
@@ -339,58 +332,32 @@ class McapRecorder:
         path: str,
         cfg: SeekerConfig,
         meta: dict[str, Any],
-        *,
-        kinematics: PlanarKinematics | None = None,
-        queue_capacity: int = 1 << 18,
-        chunk_size_bytes: int = 64 * 1024,
-        flush_interval_s: float = 0.2,
-        tf_period_ns: int = 10_000_000,
-        compress: bool = True,
-        switch_interval_s: float | None = 2e-4,
-        yield_every: int = 0,
+        kin: PlanarKinematics,
+        chunk_size_bytes: int,
+        tf_period_ns: int,
+        compress: bool,
     ) -> None:
         from mcap.writer import CompressionType, Writer
 
-        if queue_capacity < 16:
-            raise ConfigError("queue_capacity", queue_capacity, "at least 16 items")
-        if yield_every < 0 or (yield_every & (yield_every - 1)) != 0:
-            raise ConfigError("yield_every", yield_every, "0 or a power of two (1, 2, 4, 8, ...)")
-        if chunk_size_bytes < 1024:
-            raise ConfigError("chunk_size_bytes", chunk_size_bytes, "at least 1024 bytes")
-        if not 0 < flush_interval_s <= 10:
-            raise ConfigError("flush_interval_s", flush_interval_s, "0 < interval <= 10 s")
-        for key in ("path_points_m", "coin_xy_m"):
-            if key not in meta:
-                raise ConfigError(
-                    f"meta[{key!r}]", None, "required: the trial's path polyline and coin position"
-                )
-        self.path = str(path)
+        self.path = path
         self._cfg = cfg
-        self._meta = dict(meta)
-        self._kin = kinematics if kinematics is not None else PlanarKinematics.from_config(cfg)
+        self._meta = meta
+        self._kin = kin
         self._tangent = _PathTangent([(float(p[0]), float(p[1])) for p in meta["path_points_m"]])
         self._joint_names = [d.name for d in cfg.drives]
-        self._capacity = queue_capacity
-        self._queue: deque[tuple[Any, ...]] = deque()
-        self._chunk_size = chunk_size_bytes
-        self._flush_interval_s = flush_interval_s
         self._tf_period_ns = tf_period_ns
         self._last_tf_ns = -(1 << 62)
         self._scene_written = False
         self._last_ts_ns = 0
-        self.dropped = 0
         self.written = 0
-        self.high_water = 0
-        self._state = RecorderState.OPEN
-        self._stop = threading.Event()
-        self._error: BaseException | None = None
-
+        #: drops reported by the producer side (shown in /trial/summary and the closing log)
+        self.dropped = 0
         try:
-            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
-            self._stream: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed by the writer)
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            self._stream: IO[bytes] = open(path, "wb")  # noqa: SIM115 (closed in finish/abort)
         except (OSError, ValueError) as exc:
             reason = getattr(exc, "strerror", None) or str(exc)
-            raise ConfigError("--out", self.path, f"a writable file path ({reason})") from None
+            raise ConfigError("--out", path, f"a writable file path ({reason})") from None
         compression = CompressionType.NONE
         if compress:
             try:
@@ -402,7 +369,7 @@ class McapRecorder:
         self._writer = Writer(self._stream, chunk_size=chunk_size_bytes, compression=compression)
         self._writer.start(profile="", library="seeker recorder")
         self._writer.add_metadata(
-            "seeker.trial", {k: json.dumps(v, default=str) for k, v in self._meta.items()}
+            "seeker.trial", {k: json.dumps(v, default=str) for k, v in meta.items()}
         )
         self._writer.add_metadata(
             "seeker.config",
@@ -418,136 +385,14 @@ class McapRecorder:
             )
             self._channels[topic] = self._writer.register_channel(topic, fx.MESSAGE_ENCODING, sid)
         self._stream.flush()
-        self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
-        self._yield_mask = yield_every - 1 if yield_every > 0 else -1
-        self._switch = switch_interval_s is not None
-        if switch_interval_s is not None:
-            _lower_switch_interval(switch_interval_s)
-        self._thread.start()
 
-    # ----------------------------------------------------------------- TelemetrySink (cycle side)
+    def flush(self) -> None:
+        """Finish the current chunk and push everything to the OS (survives a SIGKILL)."""
+        self._writer.flush()
 
-    def _put(self, item: tuple[Any, ...]) -> None:
-        q = self._queue
-        n = len(q)
-        if n >= self._capacity or self._state is not RecorderState.OPEN:
-            self.dropped += 1
-            return
-        q.append(item)
-        if n >= self.high_water:
-            self.high_water = n + 1
-
-    def can_frame(self, ts_ns: int, arbitration_id: int, data: bytes, is_rx: bool) -> None:
-        self._put((_Kind.CAN, ts_ns, arbitration_id, data, is_rx))
-
-    def cycle(
-        self,
-        ts_ns: int,
-        q_rad: tuple[float, float],
-        dq_rad_s: tuple[float, float],
-        tau_cmd_nm: tuple[float, float],
-        tau_meas_nm: tuple[float, float],
-        x_ref_m: tuple[float, float],
-        x_act_m: tuple[float, float],
-        v_ref_mps: tuple[float, float],
-        v_act_mps: tuple[float, float],
-        s_ref_m: float,
-        phase: str,
-    ) -> None:
-        self._put(
-            (
-                _Kind.CYCLE,
-                ts_ns,
-                q_rad,
-                dq_rad_s,
-                tau_cmd_nm,
-                tau_meas_nm,
-                x_ref_m,
-                x_act_m,
-                v_ref_mps,
-                v_act_mps,
-                s_ref_m,
-                phase,
-            )
-        )
-
-    def segments(self, ts_ns: int, phase: str, segments: list[dict[str, float]]) -> None:
-        self._put((_Kind.SEGMENTS, ts_ns, phase, segments))
-
-    def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
-        self._put((_Kind.EDGE, ts_ns, active, device_time_us, s_ref_m))
-
-    def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
-        self._put((_Kind.EVENT, ts_ns, level, text))
-
-    def summary(self, ts_ns: int, result: dict[str, object]) -> None:
-        self._put((_Kind.SUMMARY, ts_ns, result))
-
-    # ----------------------------------------------------------------- lifecycle
-
-    @property
-    def state(self) -> RecorderState:
-        return self._state
-
-    def close(self, timeout_s: float = 30.0) -> RecorderStats:
-        """Drain the queue, write the summary section and close the file. Idempotent.
-
-        Safe to call from a signal handler in the main thread, also while another close() is in
-        progress (it then waits for the same writer thread).
-        """
-        if self._state is RecorderState.OPEN:
-            self._state = RecorderState.CLOSING
-            self._stop.set()
-        if self._thread.is_alive() and threading.current_thread() is not self._thread:
-            self._thread.join(timeout_s)
-        if self._state is not RecorderState.CLOSED and self._switch:
-            _restore_switch_interval()
-        self._state = RecorderState.CLOSED
-        size = Path(self.path).stat().st_size if Path(self.path).exists() else 0
-        return RecorderStats(self.written, self.dropped, self.high_water, size, self.path)
-
-    def __enter__(self) -> McapRecorder:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    @property
-    def error(self) -> BaseException | None:
-        """An exception that stopped the writer thread (e.g. disk full), else None."""
-        return self._error
-
-    # ----------------------------------------------------------------- writer thread
-
-    def _run(self) -> None:
-        q = self._queue
-        last_flush = time.monotonic()
-        pending = False
-        handled = 0
+    def finish(self) -> None:
+        """Write the closing /log message, the summary section and the footer; close the file."""
         try:
-            while True:
-                try:
-                    item = q.popleft()
-                except IndexError:
-                    if self._stop.is_set():
-                        break
-                    if pending and time.monotonic() - last_flush >= self._flush_interval_s:
-                        self._writer.flush()
-                        pending = False
-                        last_flush = time.monotonic()
-                    time.sleep(0.002)
-                    continue
-                self._handle(item)
-                pending = True
-                handled += 1
-                if (handled & self._yield_mask) == 0:
-                    time.sleep(0)  # a switch point: lets a waiting cycle take the GIL now
-                if (
-                    handled & 0x3F
-                ) == 0 and time.monotonic() - last_flush >= self._flush_interval_s:
-                    self._writer.flush()
-                    pending = False
-                    last_flush = time.monotonic()
             end_ns = self._last_ts_ns
             self._write(
                 "/log",
@@ -563,11 +408,16 @@ class McapRecorder:
                 },
             )
             self._writer.finish()
-        except BaseException as exc:  # disk full, bad data: keep the error for the owner
-            self._error = exc
         finally:
-            with contextlib.suppress(OSError):
-                self._stream.close()
+            self.abort()
+
+    def abort(self) -> None:
+        """Close the file as it is (readable in recover mode)."""
+        with contextlib.suppress(OSError, ValueError):
+            self._stream.close()
+
+    def handle(self, item: tuple[Any, ...]) -> None:
+        self._handle(item)
 
     def _write(self, topic: str, ts_ns: int, msg: dict[str, Any]) -> None:
         ts = max(int(ts_ns), 0)
@@ -746,10 +596,656 @@ class McapRecorder:
         self._write("/scene", ts_ns, {"deletions": [], "entities": entities})
 
 
+def _check_options(
+    meta: dict[str, Any], queue_capacity: int, chunk_size_bytes: int, flush_interval_s: float
+) -> None:
+    if queue_capacity < 16:
+        raise ConfigError("queue_capacity", queue_capacity, "at least 16 items")
+    if chunk_size_bytes < 1024:
+        raise ConfigError("chunk_size_bytes", chunk_size_bytes, "at least 1024 bytes")
+    if not 0 < flush_interval_s <= 10:
+        raise ConfigError("flush_interval_s", flush_interval_s, "0 < interval <= 10 s")
+    for key in ("path_points_m", "coin_xy_m"):
+        if key not in meta:
+            raise ConfigError(
+                f"meta[{key!r}]", None, "required: the trial's path polyline and coin position"
+            )
+
+
+class McapRecorder:
+    """A TelemetrySink that writes one MCAP file per trial (see the module docstring).
+
+    Args:
+        path: the MCAP file to create (parent directories are created).
+        cfg: the setup (joint names, URDF for the transforms, sensing radius).
+        meta: trial description: "policy", "coin_s_m", "coin_xy_m" [x, y], "path_points_m"
+            (polyline [[x, y], ...]), "sensing_radius_m"; optional "coin_diameter_m"; any other
+            JSON-serialisable keys are stored in the file's metadata record "seeker.trial".
+        kinematics: transform placements; None reads them from cfg's URDF.
+        queue_capacity: bounded queue length (items); beyond it telemetry is dropped and counted.
+        chunk_size_bytes: MCAP chunk size (uncompressed bytes).
+        flush_interval_s: the writer finishes the chunk and flushes the file at least this often
+            (wall time) while data arrives.
+        tf_period_ns: bus-time interval between /tf messages (0 = every cycle).
+        compress: zstd chunk compression (when the zstandard module is present).
+        switch_interval_s: while recorders are open, the interpreter's thread switch interval
+            (``sys.setswitchinterval``) is lowered to this, so that the cycle waits at most
+            about this long for the GIL when the writer thread holds it (CPython's default,
+            5 ms, would make a 1 kHz loop miss deadlines); None leaves it alone. The previous
+            value is restored when the last recorder closes.
+        yield_every: the writer releases the GIL (``time.sleep(0)``) after every this many
+            items (a power of two; 0 = never), so that the cycle rarely waits for it.
+    """
+
+    def __init__(
+        self,
+        path: str,
+        cfg: SeekerConfig,
+        meta: dict[str, Any],
+        *,
+        kinematics: PlanarKinematics | None = None,
+        queue_capacity: int = 1 << 18,
+        chunk_size_bytes: int = 64 * 1024,
+        flush_interval_s: float = 0.2,
+        tf_period_ns: int = 10_000_000,
+        compress: bool = True,
+        switch_interval_s: float | None = 2e-4,
+        yield_every: int = 0,
+    ) -> None:
+        _check_options(meta, queue_capacity, chunk_size_bytes, flush_interval_s)
+        if yield_every < 0 or (yield_every & (yield_every - 1)) != 0:
+            raise ConfigError("yield_every", yield_every, "0 or a power of two (1, 2, 4, 8, ...)")
+        self.path = str(path)
+        kin = kinematics if kinematics is not None else PlanarKinematics.from_config(cfg)
+        self._capacity = queue_capacity
+        self._queue: deque[tuple[Any, ...]] = deque()
+        self._flush_interval_s = flush_interval_s
+        self.dropped = 0
+        self.high_water = 0
+        self._state = RecorderState.OPEN
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._enc = _TrialEncoder(
+            self.path, cfg, dict(meta), kin, chunk_size_bytes, tf_period_ns, compress
+        )
+        self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
+        self._yield_mask = yield_every - 1 if yield_every > 0 else -1
+        self._switch = switch_interval_s is not None
+        if switch_interval_s is not None:
+            _lower_switch_interval(switch_interval_s)
+        self._thread.start()
+
+    # ----------------------------------------------------------------- TelemetrySink (cycle side)
+
+    def _put(self, item: tuple[Any, ...]) -> None:
+        q = self._queue
+        n = len(q)
+        if n >= self._capacity or self._state is not RecorderState.OPEN:
+            self.dropped += 1
+            return
+        q.append(item)
+        if n >= self.high_water:
+            self.high_water = n + 1
+
+    def can_frame(self, ts_ns: int, arbitration_id: int, data: bytes, is_rx: bool) -> None:
+        self._put((_Kind.CAN, ts_ns, arbitration_id, data, is_rx))
+
+    def cycle(
+        self,
+        ts_ns: int,
+        q_rad: tuple[float, float],
+        dq_rad_s: tuple[float, float],
+        tau_cmd_nm: tuple[float, float],
+        tau_meas_nm: tuple[float, float],
+        x_ref_m: tuple[float, float],
+        x_act_m: tuple[float, float],
+        v_ref_mps: tuple[float, float],
+        v_act_mps: tuple[float, float],
+        s_ref_m: float,
+        phase: str,
+    ) -> None:
+        self._put(
+            (
+                _Kind.CYCLE,
+                ts_ns,
+                q_rad,
+                dq_rad_s,
+                tau_cmd_nm,
+                tau_meas_nm,
+                x_ref_m,
+                x_act_m,
+                v_ref_mps,
+                v_act_mps,
+                s_ref_m,
+                phase,
+            )
+        )
+
+    def segments(self, ts_ns: int, phase: str, segments: list[dict[str, float]]) -> None:
+        self._put((_Kind.SEGMENTS, ts_ns, phase, segments))
+
+    def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
+        self._put((_Kind.EDGE, ts_ns, active, device_time_us, s_ref_m))
+
+    def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
+        self._put((_Kind.EVENT, ts_ns, level, text))
+
+    def summary(self, ts_ns: int, result: dict[str, object]) -> None:
+        self._put((_Kind.SUMMARY, ts_ns, result))
+
+    # ----------------------------------------------------------------- lifecycle
+
+    @property
+    def state(self) -> RecorderState:
+        return self._state
+
+    def close(self, timeout_s: float = 30.0) -> RecorderStats:
+        """Drain the queue, write the summary section and close the file. Idempotent.
+
+        Safe to call from a signal handler in the main thread, also while another close() is in
+        progress (it then waits for the same writer thread).
+        """
+        if self._state is RecorderState.OPEN:
+            self._state = RecorderState.CLOSING
+            self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout_s)
+        if self._state is not RecorderState.CLOSED and self._switch:
+            _restore_switch_interval()
+        self._state = RecorderState.CLOSED
+        size = Path(self.path).stat().st_size if Path(self.path).exists() else 0
+        return RecorderStats(self.written, self.dropped, self.high_water, size, self.path)
+
+    def __enter__(self) -> McapRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def error(self) -> BaseException | None:
+        """An exception that stopped the writer thread (e.g. disk full), else None."""
+        return self._error
+
+    # ----------------------------------------------------------------- writer thread
+
+    @property
+    def written(self) -> int:
+        """Messages written to the file so far."""
+        return self._enc.written
+
+    def _run(self) -> None:
+        q = self._queue
+        enc = self._enc
+        last_flush = time.monotonic()
+        pending = False
+        handled = 0
+        try:
+            while True:
+                try:
+                    item = q.popleft()
+                except IndexError:
+                    if self._stop.is_set():
+                        break
+                    if pending and time.monotonic() - last_flush >= self._flush_interval_s:
+                        enc.flush()
+                        pending = False
+                        last_flush = time.monotonic()
+                    time.sleep(0.002)
+                    continue
+                enc.dropped = self.dropped
+                enc.handle(item)
+                pending = True
+                handled += 1
+                if (handled & self._yield_mask) == 0:
+                    time.sleep(0)  # a switch point: lets a waiting cycle take the GIL now
+                if (
+                    handled & 0x3F
+                ) == 0 and time.monotonic() - last_flush >= self._flush_interval_s:
+                    enc.flush()
+                    pending = False
+                    last_flush = time.monotonic()
+            enc.dropped = self.dropped
+            enc.finish()
+        except BaseException as exc:  # disk full, bad data: keep the error for the owner
+            self._error = exc
+            enc.abort()
+
+
+# --------------------------------------------------------------------------- process writer
+
+#: ring header: write index, read index, state (0 open, 1 closing), dropped count (u64 each)
+_U64 = struct.Struct("<Q")
+_HDR_SIZE = 64
+_OFF_W, _OFF_R, _OFF_STATE, _OFF_DROPPED = 0, 8, 16, 24
+#: fixed-size ring records: a CAN frame (<= 8 data bytes), a cycle (phase as a code), or one
+#: piece of a pickled rare item (events, segments, edges, summary, longer frames, the first
+#: cycle of a phase): kind, total pickle length, piece length, then the piece
+_REC_CAN = struct.Struct("<BqI?B8s")
+_REC_CYCLE = struct.Struct("<Bq17dB")
+_REC_PIECE = struct.Struct("<BIH")
+_REC_SIZE = 160
+_PIECE_BYTES = _REC_SIZE - _REC_PIECE.size
+_K_CAN, _K_CYCLE, _K_PIECE = 1, 2, 3
+
+
+def _ring_dir() -> str:
+    shm = Path("/dev/shm")
+    return str(shm) if shm.is_dir() and os.access(shm, os.W_OK) else tempfile.gettempdir()
+
+
+def _consumer_main(
+    ring_path: str,
+    capacity: int,
+    path: str,
+    cfg: SeekerConfig,
+    meta: dict[str, Any],
+    kin: PlanarKinematics,
+    chunk_size_bytes: int,
+    flush_interval_s: float,
+    tf_period_ns: int,
+    compress: bool,
+    parent_pid: int,
+    conn: Any,
+) -> None:
+    """The writer process: drain the shared ring into the MCAP file until the owner closes it
+    or dies (then the file is finalised all the same)."""
+    import mmap
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole process group
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # the owner decides when we stop
+    try:
+        enc = _TrialEncoder(path, cfg, meta, kin, chunk_size_bytes, tf_period_ns, compress)
+    except ConfigError as exc:
+        conn.send(("error", exc.allowed))
+        return
+    conn.send(("ok", None))
+    f = open(ring_path, "r+b")  # noqa: SIM115 (closed below)
+    mm = mmap.mmap(f.fileno(), 0)
+    phases: list[str] = []
+    r = 0
+    last_flush = time.monotonic()
+    pending = False
+
+    def owner_gone() -> bool:
+        return os.getppid() != parent_pid
+
+    pieces = bytearray()
+
+    try:
+        while True:
+            w = _U64.unpack_from(mm, _OFF_W)[0]
+            enc.dropped = _U64.unpack_from(mm, _OFF_DROPPED)[0]
+            if r == w:
+                if _U64.unpack_from(mm, _OFF_STATE)[0] == 1 or owner_gone():
+                    if _U64.unpack_from(mm, _OFF_W)[0] == r:
+                        break
+                    continue
+                if pending and time.monotonic() - last_flush >= flush_interval_s:
+                    enc.flush()
+                    pending = False
+                    last_flush = time.monotonic()
+                time.sleep(0.001)
+                continue
+            end = min(w, r + 256)
+            while r < end:
+                off = _HDR_SIZE + (r % capacity) * _REC_SIZE
+                kind = mm[off]
+                item: tuple[Any, ...] | None
+                if kind == _K_CAN:
+                    _, ts, cid, rx, dlc, data = _REC_CAN.unpack_from(mm, off)
+                    item = (_Kind.CAN, ts, cid, data[:dlc], rx)
+                elif kind == _K_CYCLE:
+                    v = _REC_CYCLE.unpack_from(mm, off)
+                    item = (
+                        _Kind.CYCLE,
+                        v[1],
+                        (v[2], v[3]),
+                        (v[4], v[5]),
+                        (v[6], v[7]),
+                        (v[8], v[9]),
+                        (v[10], v[11]),
+                        (v[12], v[13]),
+                        (v[14], v[15]),
+                        (v[16], v[17]),
+                        v[18],
+                        phases[v[19]],
+                    )
+                else:
+                    _, total, n = _REC_PIECE.unpack_from(mm, off)
+                    start = off + _REC_PIECE.size
+                    pieces += mm[start : start + n]
+                    item = None
+                    if len(pieces) >= total:
+                        item = tuple(pickle.loads(bytes(pieces)))
+                        pieces.clear()
+                        if item[0] is _Kind.CYCLE and item[-1] not in phases:
+                            phases.append(item[-1])  # the owner assigns codes in this order
+                if item is not None:
+                    enc.handle(item)
+                r += 1
+            _U64.pack_into(mm, _OFF_R, r)
+            pending = True
+            if time.monotonic() - last_flush >= flush_interval_s:
+                enc.flush()
+                pending = False
+                last_flush = time.monotonic()
+        enc.finish()
+        conn.send(("done", enc.written))
+    except BaseException as exc:
+        enc.abort()
+        with contextlib.suppress(OSError):
+            conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+    finally:
+        mm.close()
+        f.close()
+        with contextlib.suppress(OSError):
+            os.unlink(ring_path)
+
+
+class McapProcessRecorder:
+    """The same TelemetrySink and file as :class:`McapRecorder`, written by a child process.
+
+    Each sink call packs a fixed-size record into a shared-memory ring (``struct.pack_into``:
+    no allocation, no lock, no GIL shared with the writer); rare items (events, segments,
+    sensor edges, the summary, the first cycle of each phase) are pickled into consecutive
+    records, so nothing takes a lock and a close() from a signal handler cannot deadlock.
+    The child (spawned, SIGINT/SIGTERM ignored) builds
+    the JSON messages and writes the MCAP file; when the owner closes the recorder *or dies*
+    (even by SIGKILL) it drains the ring and finalises the file. Starting the child takes a
+    few hundred milliseconds; open_recorder waits for it to have created the file.
+
+    Options as McapRecorder, except queue_capacity: ring records (default 2**17, 20 MiB).
+    Needs a non-daemonic process (Dask workers are daemonic: use McapRecorder there).
+    """
+
+    def __init__(
+        self,
+        path: str,
+        cfg: SeekerConfig,
+        meta: dict[str, Any],
+        *,
+        kinematics: PlanarKinematics | None = None,
+        queue_capacity: int = 1 << 17,
+        chunk_size_bytes: int = 64 * 1024,
+        flush_interval_s: float = 0.2,
+        tf_period_ns: int = 10_000_000,
+        compress: bool = True,
+        start_timeout_s: float = 30.0,
+    ) -> None:
+        import mmap
+        import multiprocessing as mp
+
+        _check_options(meta, queue_capacity, chunk_size_bytes, flush_interval_s)
+        if mp.current_process().daemon:
+            raise ConfigError("writer", "process", "a non-daemonic process (use writer='thread')")
+        self.path = str(path)
+        kin = kinematics if kinematics is not None else PlanarKinematics.from_config(cfg)
+        self._cap = queue_capacity
+        self._w = 0
+        self._r_cache = 0
+        self.dropped = 0
+        self.high_water = 0
+        self._written = 0
+        self._phases: dict[str, int] = {}
+        self._state = RecorderState.OPEN
+        self._error: BaseException | None = None
+        self._done: tuple[str, Any] | None = None
+        fd, self._ring_path = tempfile.mkstemp(
+            prefix="seeker-recorder-", suffix=".ring", dir=_ring_dir()
+        )
+        try:
+            os.ftruncate(fd, _HDR_SIZE + queue_capacity * _REC_SIZE)
+            self._mm = mmap.mmap(fd, _HDR_SIZE + queue_capacity * _REC_SIZE)
+        finally:
+            os.close(fd)
+        ctx = mp.get_context("spawn")
+        self._conn, child_conn = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(
+            target=_consumer_main,
+            name="mcap-recorder",
+            args=(
+                self._ring_path,
+                queue_capacity,
+                self.path,
+                cfg,
+                dict(meta),
+                kin,
+                chunk_size_bytes,
+                flush_interval_s,
+                tf_period_ns,
+                compress,
+                os.getpid(),
+                child_conn,
+            ),
+        )
+        self._proc.start()
+        child_conn.close()
+        reply: tuple[str, Any] = ("error", "the recorder process did not start")
+        if self._conn.poll(start_timeout_s):
+            with contextlib.suppress(EOFError):
+                reply = self._conn.recv()
+        if reply[0] != "ok":
+            self._proc.join(5.0)
+            if self._proc.is_alive():
+                self._proc.kill()
+            self._release()
+            raise ConfigError("--out", self.path, str(reply[1]))
+
+    # ----------------------------------------------------------------- TelemetrySink (cycle side)
+
+    def _reserve(self) -> int:
+        """Offset of the next free ring record, or -1 (dropped and counted)."""
+        if self._state is not RecorderState.OPEN:
+            self.dropped += 1
+            return -1
+        if (self._w & 0x3FF) == 0:  # refresh the reader's index now and then (high water)
+            self._r_cache = _U64.unpack_from(self._mm, _OFF_R)[0]
+        used = self._w - self._r_cache
+        if used >= self._cap:
+            self._r_cache = _U64.unpack_from(self._mm, _OFF_R)[0]
+            used = self._w - self._r_cache
+            if used >= self._cap:
+                self.dropped += 1
+                _U64.pack_into(self._mm, _OFF_DROPPED, self.dropped)
+                return -1
+        if used >= self.high_water:
+            self.high_water = used + 1
+        return _HDR_SIZE + (self._w % self._cap) * _REC_SIZE
+
+    def _commit(self) -> None:
+        self._w += 1
+        _U64.pack_into(self._mm, _OFF_W, self._w)
+
+    def _side_item(self, item: tuple[Any, ...]) -> None:
+        """A rare item: pickled into consecutive ring records, committed at once."""
+        if self._state is not RecorderState.OPEN:
+            self.dropped += 1
+            return
+        try:
+            data = pickle.dumps(item, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception:  # never raise in the cycle: an unpicklable item is a drop
+            self.dropped += 1
+            return
+        n = -(-len(data) // _PIECE_BYTES)
+        if self._w + n - self._r_cache > self._cap:
+            self._r_cache = _U64.unpack_from(self._mm, _OFF_R)[0]
+            if self._w + n - self._r_cache > self._cap:
+                self.dropped += 1
+                _U64.pack_into(self._mm, _OFF_DROPPED, self.dropped)
+                return
+        mm = self._mm
+        for i in range(n):
+            off = _HDR_SIZE + ((self._w + i) % self._cap) * _REC_SIZE
+            piece = data[i * _PIECE_BYTES : (i + 1) * _PIECE_BYTES]
+            _REC_PIECE.pack_into(mm, off, _K_PIECE, len(data), len(piece))
+            start = off + _REC_PIECE.size
+            mm[start : start + len(piece)] = piece
+        self._w += n
+        self.high_water = max(self.high_water, self._w - self._r_cache)
+        _U64.pack_into(mm, _OFF_W, self._w)
+
+    def can_frame(self, ts_ns: int, arbitration_id: int, data: bytes, is_rx: bool) -> None:
+        n = len(data)
+        if n > 8:
+            self._side_item((_Kind.CAN, ts_ns, arbitration_id, bytes(data), is_rx))
+            return
+        off = self._reserve()
+        if off < 0:
+            return
+        _REC_CAN.pack_into(self._mm, off, _K_CAN, ts_ns, arbitration_id, is_rx, n, data)
+        self._commit()
+
+    def cycle(
+        self,
+        ts_ns: int,
+        q_rad: tuple[float, float],
+        dq_rad_s: tuple[float, float],
+        tau_cmd_nm: tuple[float, float],
+        tau_meas_nm: tuple[float, float],
+        x_ref_m: tuple[float, float],
+        x_act_m: tuple[float, float],
+        v_ref_mps: tuple[float, float],
+        v_act_mps: tuple[float, float],
+        s_ref_m: float,
+        phase: str,
+    ) -> None:
+        code = self._phases.get(phase)
+        if code is None:
+            if len(self._phases) < 255:
+                self._phases[phase] = len(self._phases)
+            self._side_item(
+                (
+                    _Kind.CYCLE,
+                    ts_ns,
+                    q_rad,
+                    dq_rad_s,
+                    tau_cmd_nm,
+                    tau_meas_nm,
+                    x_ref_m,
+                    x_act_m,
+                    v_ref_mps,
+                    v_act_mps,
+                    s_ref_m,
+                    phase,
+                )
+            )
+            return
+        off = self._reserve()
+        if off < 0:
+            return
+        _REC_CYCLE.pack_into(
+            self._mm,
+            off,
+            _K_CYCLE,
+            ts_ns,
+            q_rad[0],
+            q_rad[1],
+            dq_rad_s[0],
+            dq_rad_s[1],
+            tau_cmd_nm[0],
+            tau_cmd_nm[1],
+            tau_meas_nm[0],
+            tau_meas_nm[1],
+            x_ref_m[0],
+            x_ref_m[1],
+            x_act_m[0],
+            x_act_m[1],
+            v_ref_mps[0],
+            v_ref_mps[1],
+            v_act_mps[0],
+            v_act_mps[1],
+            s_ref_m,
+            code,
+        )
+        self._commit()
+
+    def segments(self, ts_ns: int, phase: str, segments: list[dict[str, float]]) -> None:
+        self._side_item((_Kind.SEGMENTS, ts_ns, phase, segments))
+
+    def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
+        self._side_item((_Kind.EDGE, ts_ns, active, device_time_us, s_ref_m))
+
+    def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
+        self._side_item((_Kind.EVENT, ts_ns, level, text))
+
+    def summary(self, ts_ns: int, result: dict[str, object]) -> None:
+        self._side_item((_Kind.SUMMARY, ts_ns, result))
+
+    # ----------------------------------------------------------------- lifecycle
+
+    @property
+    def state(self) -> RecorderState:
+        return self._state
+
+    @property
+    def written(self) -> int:
+        """Messages written (known once closed)."""
+        return self._written
+
+    @property
+    def error(self) -> BaseException | None:
+        """Why the writer process failed, else None."""
+        return self._error
+
+    def close(self, timeout_s: float = 30.0) -> RecorderStats:
+        """Let the writer process drain the ring and finalise the file. Idempotent, and safe
+        from a signal handler (also while another close() is waiting)."""
+        if self._state is RecorderState.OPEN:
+            self._state = RecorderState.CLOSING
+            _U64.pack_into(self._mm, _OFF_DROPPED, self.dropped)
+            _U64.pack_into(self._mm, _OFF_STATE, 1)
+        end = time.monotonic() + timeout_s
+        while self._done is None and time.monotonic() < end:
+            try:
+                if self._conn.poll(0.05):
+                    self._done = self._conn.recv()
+                elif not self._proc.is_alive():
+                    self._done = ("failed", f"the writer process exited ({self._proc.exitcode})")
+            except (EOFError, OSError):
+                self._done = ("failed", "the writer process closed its pipe")
+        if self._state is not RecorderState.CLOSED:
+            self._state = RecorderState.CLOSED
+            self._proc.join(max(end - time.monotonic(), 0.1))
+            if self._done is not None and self._done[0] == "done":
+                self._written = int(self._done[1])
+            else:
+                self._error = RuntimeError(str(self._done[1] if self._done else "timeout"))
+            self._release()
+        size = Path(self.path).stat().st_size if Path(self.path).exists() else 0
+        return RecorderStats(self._written, self.dropped, self.high_water, size, self.path)
+
+    def _release(self) -> None:
+        with contextlib.suppress(BufferError, ValueError):
+            self._mm.close()
+        with contextlib.suppress(OSError):
+            os.unlink(self._ring_path)
+
+    def __enter__(self) -> McapProcessRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+Recorder = McapRecorder | McapProcessRecorder
+
+
 def open_recorder(
-    path: str, cfg: SeekerConfig, meta: dict[str, Any], **options: Any
-) -> McapRecorder:
-    """Create the MCAP file at path and start its writer thread (options: see McapRecorder)."""
+    path: str, cfg: SeekerConfig, meta: dict[str, Any], *, writer: str = "thread", **options: Any
+) -> Recorder:
+    """Create the MCAP file at path and start its writer (options: see McapRecorder).
+
+    writer: "thread" (McapRecorder: a writer thread in this process), "process"
+    (McapProcessRecorder: a writer process fed through shared memory, nothing shared with
+    the cycle's interpreter) or "auto" (process unless this is a daemonic process).
+    """
+    import multiprocessing as mp
+
+    if writer not in ("thread", "process", "auto"):
+        raise ConfigError("writer", writer, "thread, process or auto")
+    if writer == "process" or (writer == "auto" and not mp.current_process().daemon):
+        return McapProcessRecorder(path, cfg, meta, **options)
     return McapRecorder(path, cfg, meta, **options)
 
 
@@ -757,7 +1253,7 @@ SignalHandler = Callable[[int, FrameType | None], Any] | int | None
 
 
 def install_signal_finaliser(
-    recorder: McapRecorder, signals: tuple[signal.Signals, ...] = (signal.SIGINT, signal.SIGTERM)
+    recorder: Recorder, signals: tuple[signal.Signals, ...] = (signal.SIGINT, signal.SIGTERM)
 ) -> Callable[[], None]:
     """Finalise recorder on SIGINT/SIGTERM, then behave as before (previous handler or default).
 

@@ -12,6 +12,8 @@ coin back from the simulator. The simulator subprocess is stopped on every exit 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import math
 import os
 import selectors
@@ -19,6 +21,8 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -139,60 +143,66 @@ def embedded_simulator(
     seed: int = 0,
 ) -> Iterator[BusSpec]:
     """Run ``seeker sim --port N`` in a subprocess until the context exits; yields its bus."""
-    from tools.cli import COMMANDS
-
     port = free_port()
-    if "sim" in COMMANDS:
-        cmd = [sys.executable, "-m", "tools.cli", "sim", "--port", str(port), "--seed", str(seed)]
-        if config_path:
-            cmd += ["--config", config_path]
-        cmd += list(extra_args)
-    else:  # before `seeker sim` is registered: the same embedded simulator, started directly
-        cmd = [sys.executable, "-c", _SIM_LAUNCHER, str(port), str(seed), config_path or ""]
+    cmd = [sys.executable, "-m", "tools.cli", "sim", "--port", str(port), "--seed", str(seed)]
+    if config_path:
+        cmd += ["--config", config_path]
+    cmd += list(extra_args)
     env = dict(os.environ)
     root = str(Path(__file__).resolve().parent.parent)
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    proc = subprocess.Popen(
-        cmd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-        start_new_session=True,
-    )
-    try:
-        _wait_ready(proc, port)
-        yield socketcand_spec(
-            "127.0.0.1", port, cfg.bus.channel, bitrate=cfg.bus.bitrate, embedded=True
+    # stderr to a file (read only when the start fails); stdout is read for the ready line,
+    # then drained by a thread so that the simulator can never block on a full pipe
+    with tempfile.TemporaryFile(mode="w+") as err_file:
+        proc = subprocess.Popen(
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=err_file,
+            text=True,
+            env=env,
+            start_new_session=True,  # the terminal's Ctrl-C reaches the trial, not the simulator
+            preexec_fn=_die_with_parent_hook(),
         )
-    finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(5.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(5.0)
-        for stream in (proc.stdout, proc.stderr):
-            if stream is not None:
-                stream.close()
+        try:
+            _wait_ready(proc, port, err_file)
+            assert proc.stdout is not None
+            threading.Thread(target=_drain, args=(proc.stdout,), daemon=True).start()
+            yield socketcand_spec(
+                "127.0.0.1", port, cfg.bus.channel, bitrate=cfg.bus.bitrate, embedded=True
+            )
+        finally:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(5.0)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(5.0)
 
 
-_SIM_LAUNCHER = """
-import signal, sys, threading
-from drivers.config import load_config
-from sim.simulator import run_embedded
-port, seed, path = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] or None
-done = threading.Event()
-signal.signal(signal.SIGTERM, lambda *a: done.set())
-signal.signal(signal.SIGINT, lambda *a: done.set())
-with run_embedded(load_config(path), "127.0.0.1", port, seed=seed):
-    print(f"simulator ready on 127.0.0.1:{port}", flush=True)
-    done.wait()
-"""
+_PR_SET_PDEATHSIG = 1
 
 
-def _wait_ready(proc: subprocess.Popen[str], port: int) -> None:
+def _die_with_parent_hook() -> Callable[[], None]:
+    """A preexec hook for the simulator child: SIGTERM when the trial process dies, even by
+    SIGKILL (Linux prctl PR_SET_PDEATHSIG). libc is looked up here, in the parent."""
+    name = ctypes.util.find_library("c")
+    libc = ctypes.CDLL(name) if name else None
+
+    def hook() -> None:
+        if libc is not None:
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
+    return hook
+
+
+def _drain(stream: Any) -> None:
+    with contextlib.suppress(OSError, ValueError):
+        for _ in stream:
+            pass
+
+
+def _wait_ready(proc: subprocess.Popen[str], port: int, err_file: Any) -> None:
     assert proc.stdout is not None
     sel = selectors.DefaultSelector()
     sel.register(proc.stdout, selectors.EVENT_READ)
@@ -211,8 +221,9 @@ def _wait_ready(proc: subprocess.Popen[str], port: int) -> None:
     finally:
         sel.close()
     err = ""
-    if proc.poll() is not None and proc.stderr is not None:
-        err = proc.stderr.read()[-2000:]
+    if proc.poll() is not None:
+        err_file.seek(0)
+        err = err_file.read()[-2000:]
     raise BusError(
         f"the embedded simulator on port {port} did not start "
         f"(exit {proc.poll()}): {err.strip() or 'no ready line'}"
@@ -340,9 +351,8 @@ def run_trial(
         if req.out_path:
             from tools.recorder import install_signal_finaliser, open_recorder
 
-            recorder = stack.enter_context(
-                open_recorder(req.out_path, cfg, trial_meta(cfg, tp, req))
-            )
+            recorder = open_recorder(req.out_path, cfg, trial_meta(cfg, tp, req))
+            stack.callback(recorder.close)
             stack.callback(install_signal_finaliser(recorder))
         out: TelemetrySink | None = sink
         if recorder is not None:

@@ -1,0 +1,267 @@
+"""CAN arbitration at a bitrate, on a bus clock: what the bus server does when it is saturated.
+
+Every frame costs its worst-case bit time (``drivers.budget.WORST_BITS`` / bitrate). The
+:class:`Arbiter` keeps the *bus clock* and the time at which the wire is free again (the
+end of the last accepted frame). A frame offered while the accepted-but-untransmitted
+backlog is at most ``window_s`` goes out at once (:attr:`Offer.NOW`): below saturation the
+model adds no latency, whatever the burst pattern within one window (the 1 kHz control
+traffic, ~57 % worst-case load, comes as one burst of up to ~570 µs per period). Beyond it
+the bus is saturated: frames wait in their sender's transmit queue (first in, first out, as
+a SocketCAN node sends its own frames in order) and :meth:`Arbiter.pop_ready` releases, one
+frame time apart, the head of queue with the lowest CAN identifier (an 11-bit id before a
+29-bit id with the same 11 base bits, as on the wire; equal ids in arrival order). A sender
+whose queue already holds ``max_pending`` frames loses the excess (:attr:`Offer.DROPPED`,
+counted per sender): a flood fills its own queue and loses its own frames, while the head
+frame of a sender with lower ids waits for at most one frame in transmission plus the
+heads of lower id.
+
+The bus clock runs with the wall clock and, at each SYNC (``sync_cob_id`` with 0 or 1 data
+bytes), jumps to at least the previous SYNC's bus time plus ``sync_period_s``, whichever is
+ahead (the simulated drives keep time the same way). A lockstep controller that sends SYNC
+faster than real time therefore gets one period of bus time per cycle and is not throttled,
+while a flood in wall-clock time is.
+
+All times are seconds (floats of ``time.monotonic``); the arbiter itself never reads a
+clock, so it is deterministic under test.
+"""
+
+from __future__ import annotations
+
+import collections
+import heapq
+from collections.abc import Hashable
+from dataclasses import dataclass
+from enum import Enum
+from typing import Generic, Protocol, TypeVar
+
+from drivers.budget import WORST_BITS
+from drivers.config import SeekerConfig
+from drivers.errors import BusError
+
+
+#: rounding tolerance of the bus clock comparisons: a frame whose release time wait_s()
+#: reported is released then, not spun on for a float's last bit [s]
+_SLACK_S = 1e-9
+
+
+class WireFrame(Protocol):
+    """What the arbiter needs to know about a frame."""
+
+    @property
+    def arbitration_id(self) -> int: ...
+
+    @property
+    def is_extended_id(self) -> bool: ...
+
+    @property
+    def data(self) -> bytes: ...
+
+    @property
+    def origin(self) -> Hashable: ...
+
+
+F = TypeVar("F", bound=WireFrame)
+
+
+class Offer(Enum):
+    """What happened to an offered frame."""
+
+    NOW = "now"  # on the wire at once: deliver it
+    QUEUED = "queued"  # waits for arbitration: pop_ready will release it
+    DROPPED = "dropped"  # its sender's pending queue was full
+
+
+def priority(arbitration_id: int, is_extended_id: bool) -> int:
+    """Arbitration rank (lower wins): the 11 base id bits, then IDE (standard first), then
+    the 18 extension bits of a 29-bit id."""
+    if is_extended_id:
+        return ((arbitration_id >> 18) << 19) | (1 << 18) | (arbitration_id & 0x3FFFF)
+    return arbitration_id << 19
+
+
+@dataclass(frozen=True)
+class ArbitrationSettings:
+    """How the arbiter behaves. window_s [s]: backlog of accepted frames tolerated before
+    frames wait (the largest burst that passes without added latency); max_pending: frames
+    one sender's transmit queue holds; sync_period_s [s]: bus time one SYNC stands for
+    (0 = the bus clock follows the wall clock only)."""
+
+    window_s: float = 0.001
+    max_pending: int = 256
+    sync_cob_id: int = 0x80
+    sync_period_s: float = 0.001
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.window_s <= 1.0:
+            raise BusError(f"arbitration window {self.window_s} s must be within 0..1 s")
+        if self.max_pending < 1:
+            raise BusError(f"max_pending {self.max_pending} must be at least 1 frame per sender")
+        if not 0.0 <= self.sync_period_s <= 1.0:
+            raise BusError(f"sync_period_s {self.sync_period_s} must be within 0..1 s (0 = off)")
+
+    @classmethod
+    def from_config(cls, cfg: SeekerConfig, max_pending: int = 256) -> ArbitrationSettings:
+        """The configuration's SYNC COB-ID and period, and a window of one period."""
+        period_s = cfg.control.period_ns / 1e9
+        return cls(
+            window_s=period_s,
+            max_pending=max_pending,
+            sync_cob_id=cfg.control.sync_cob_id,
+            sync_period_s=period_s,
+        )
+
+
+@dataclass(frozen=True)
+class ArbiterStats:
+    """Counters since the arbiter was made. Waits are bus-clock seconds."""
+
+    immediate_total: int  # frames that went out at once
+    queued_total: int  # frames that waited in a transmit queue (released or still waiting)
+    dropped_total: int  # frames lost to a full transmit queue
+    pending: int  # frames waiting now
+    max_wait_s: float  # longest wait of a released frame
+    #: (arbitration id, longest wait) of the 10 highest-priority ids that waited
+    max_wait_by_id: tuple[tuple[int, float], ...]
+
+
+class Arbiter(Generic[F]):
+    """Bus-time model of CAN arbitration at ``bitrate`` [bit/s] (see the module docstring
+    and :class:`ArbitrationSettings`)."""
+
+    def __init__(self, bitrate: int, settings: ArbitrationSettings | None = None) -> None:
+        if bitrate <= 0:
+            raise BusError(f"arbiter bitrate {bitrate} must be positive (bit/s)")
+        st = settings or ArbitrationSettings()
+        self.bitrate = bitrate
+        self.settings = st
+        self.window_s = st.window_s
+        self.max_pending = st.max_pending
+        self.sync_cob_id = st.sync_cob_id
+        self.sync_period_s = st.sync_period_s
+        #: worst-case seconds per frame by (extended, data bytes)
+        self._frame_s = tuple(tuple(b / bitrate for b in row) for row in WORST_BITS)
+        self._clock_s = 0.0  # bus clock
+        self._wall_s: float | None = None  # wall time of the last advance
+        self._last_sync_s: float | None = None  # bus time of the last SYNC
+        self._free_s = 0.0  # bus time at which the accepted frames have been transmitted
+        #: one entry per sender with waiting frames: (rank of its head, arrival order, sender)
+        self._heads: list[tuple[int, int, Hashable]] = []
+        #: each sender's transmit queue: (bus time queued, frame), oldest first
+        self._queues: dict[Hashable, collections.deque[tuple[float, F]]] = {}
+        self._seq = 0
+        self._pending = 0
+        self.dropped_by_origin: dict[Hashable, int] = {}
+        self._immediate = 0
+        self._queued = 0
+        self._dropped = 0
+        self._max_wait_s = 0.0
+        #: longest wait by arbitration rank: (arbitration id, bus-clock seconds)
+        self._max_wait_by_rank: dict[int, tuple[int, float]] = {}
+
+    # ------------------------------------------------------------------ clock
+
+    def _advance(self, now_s: float) -> float:
+        wall = self._wall_s
+        if wall is None:
+            self._clock_s = now_s
+        elif now_s > wall:
+            self._clock_s += now_s - wall
+        self._wall_s = now_s if wall is None or now_s > wall else wall
+        return self._clock_s
+
+    def clock_s(self, now_s: float) -> float:
+        """The bus clock at wall time ``now_s``."""
+        return self._advance(now_s)
+
+    def _note_sync(self) -> None:
+        if self.sync_period_s <= 0.0:
+            return
+        last = self._last_sync_s
+        if last is not None and self._clock_s < last + self.sync_period_s:
+            self._clock_s = last + self.sync_period_s
+        self._last_sync_s = self._clock_s
+
+    # ------------------------------------------------------------------ frames
+
+    @property
+    def pending(self) -> int:
+        """Frames waiting for arbitration."""
+        return self._pending
+
+    def offer(self, frame: F, now_s: float) -> Offer:
+        """A sender puts ``frame`` on the bus at wall time ``now_s``."""
+        clock = self._advance(now_s)
+        ext = frame.is_extended_id
+        if not ext and frame.arbitration_id == self.sync_cob_id and len(frame.data) <= 1:
+            self._note_sync()
+            clock = self._clock_s
+        if not self._pending and self._free_s - clock <= self.window_s:
+            self._free_s = max(self._free_s, clock) + self._frame_s[ext][len(frame.data)]
+            self._immediate += 1
+            return Offer.NOW
+        origin = frame.origin
+        queue = self._queues.get(origin)
+        if queue is None:
+            queue = self._queues[origin] = collections.deque()
+        elif len(queue) >= self.max_pending:
+            self._dropped += 1
+            self.dropped_by_origin[origin] = self.dropped_by_origin.get(origin, 0) + 1
+            return Offer.DROPPED
+        if not queue:
+            self._push_head(origin, frame)
+        queue.append((clock, frame))
+        self._pending += 1
+        self._queued += 1
+        return Offer.QUEUED
+
+    def _push_head(self, origin: Hashable, frame: F) -> None:
+        self._seq += 1
+        rank = priority(frame.arbitration_id, frame.is_extended_id)
+        heapq.heappush(self._heads, (rank, self._seq, origin))
+
+    def pop_ready(self, now_s: float) -> F | None:
+        """The waiting frame that wins arbitration now, or None (nothing waits, or the wire
+        is still busy with the window's worth of accepted frames)."""
+        if not self._pending:
+            return None
+        clock = self._advance(now_s)
+        if self._free_s - clock > self.window_s + _SLACK_S:
+            return None
+        rank, _, origin = heapq.heappop(self._heads)
+        queue = self._queues[origin]
+        queued_s, frame = queue.popleft()
+        if queue:
+            self._push_head(origin, queue[0][1])
+        else:
+            del self._queues[origin]
+        self._pending -= 1
+        self._free_s = (
+            max(self._free_s, clock) + self._frame_s[frame.is_extended_id][len(frame.data)]
+        )
+        wait = clock - queued_s
+        if wait > self._max_wait_s:
+            self._max_wait_s = wait
+        best = self._max_wait_by_rank.get(rank)
+        if best is None or wait > best[1]:
+            self._max_wait_by_rank[rank] = (frame.arbitration_id, wait)
+        return frame
+
+    def wait_s(self, now_s: float) -> float | None:
+        """Wall seconds until :meth:`pop_ready` may release a frame; None when none waits
+        (the bus clock runs at least as fast as the wall clock, so this is an upper bound)."""
+        if not self._pending:
+            return None
+        clock = self._advance(now_s)
+        return max(0.0, self._free_s - self.window_s - clock)
+
+    def stats(self) -> ArbiterStats:
+        """The counters (see :class:`ArbiterStats`)."""
+        by_rank = [v for _, v in sorted(self._max_wait_by_rank.items())[:10]]
+        return ArbiterStats(
+            immediate_total=self._immediate,
+            queued_total=self._queued,
+            dropped_total=self._dropped,
+            pending=self._pending,
+            max_wait_s=self._max_wait_s,
+            max_wait_by_id=tuple(by_rank),
+        )

@@ -1,0 +1,287 @@
+"""Load (issue 8): the bus server with eight clients carrying the full 1 kHz control traffic,
+plus a flood client offering frames at the bitrate's limit.
+
+The server runs in its own process (as ``seeker sim``/``seeker bus`` do), with its default
+arbitration at 1 Mbit/s. The control traffic is the stack's: SYNC and two torque RPDOs from
+the master, motion TPDOs every period and status TPDOs every second period from two drives,
+a sensor TPDO every tenth period, each frame carrying a sequence number; four more clients
+only listen. The flood offers 8-byte frames on the lowest-priority id at the rate the wire
+can carry alone. Together they offer about 160 % of the bitrate: arbitration must keep every
+control frame, in order, on the bus clock within one period of its offer, and throttle the
+flood (its own transmit queue overflows, nobody else's).
+
+Timing on the wall clock is not asserted (this machine is shared): "on time" is the server's
+own arbitration wait on its bus clock, which is what a real CAN bus would impose.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import selectors
+import socket
+import struct
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import pytest
+
+from drivers.budget import WORST_BITS
+from drivers.config import SeekerConfig
+
+CFG = SeekerConfig()
+BITRATE = CFG.bus.bitrate
+PERIOD_S = CFG.control.period_ns / 1e9
+#: how long the load runs [s] (wall clock)
+RUN_S = 2.0
+FLOOD_ID = 0x7FF
+#: frames per second the wire carries with 8-byte frames alone (worst-case stuffing)
+FLOOD_FPS = BITRATE / WORST_BITS[False][8]
+
+pytestmark = pytest.mark.slow
+
+
+# --------------------------------------------------------------------------- the server process
+
+
+def _serve(port_q: Any, cmd_q: Any, out_q: Any) -> None:
+    from dataclasses import asdict
+
+    from sim.arbitration import ArbitrationSettings
+    from sim.bus_server import BusServer
+
+    with BusServer(
+        port=0, bitrate=BITRATE, arbitration=ArbitrationSettings.from_config(CFG)
+    ) as srv:
+        port_q.put(srv.port)
+        cmd_q.get()
+        out_q.put(asdict(srv.stats()))
+        cmd_q.get()
+
+
+@pytest.fixture(scope="module")
+def server() -> Iterator[tuple[int, Any, Any]]:
+    ctx = mp.get_context("spawn")
+    port_q, cmd_q, out_q = ctx.Queue(), ctx.Queue(), ctx.Queue()
+    proc = ctx.Process(target=_serve, args=(port_q, cmd_q, out_q), daemon=True)
+    proc.start()
+    try:
+        yield int(port_q.get(timeout=60)), cmd_q, out_q
+    finally:
+        cmd_q.put("stop")
+        cmd_q.put("stop")
+        proc.join(10)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(5)
+
+
+# --------------------------------------------------------------------------- raw clients
+
+
+class Client:
+    """A minimal socketcand client (rawmode unless ``listen=False``)."""
+
+    def __init__(self, port: int, *, listen: bool = True) -> None:
+        self.sock = socket.create_connection(("127.0.0.1", port), timeout=10.0)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        assert self.sock.recv(256) == b"< hi >"
+        self.sock.sendall(b"< open vcan0 >")
+        assert self.sock.recv(256) == b"< ok >"
+        if listen:
+            self.sock.sendall(b"< rawmode >")
+            assert self.sock.recv(256) == b"< ok >"
+        host, port_ = self.sock.getsockname()[:2]
+        self.name = f"{host}:{port_}"
+        self.rx = bytearray()
+
+    @staticmethod
+    def line(cob_id: int, data: bytes) -> bytes:
+        return (
+            f"< send {cob_id:03X} {len(data)} " + " ".join(f"{b:02X}" for b in data) + " >"
+        ).encode()
+
+    def frames(self) -> list[tuple[int, float, bytes]]:
+        """(id, server timestamp [s], data) of everything received, in order."""
+        out = []
+        for el in bytes(self.rx).split(b">"):
+            parts = el.split()
+            if len(parts) >= 3 and parts[0] == b"<" and parts[1] == b"frame":
+                data = bytes.fromhex(parts[4].decode()) if len(parts) > 4 else b""
+                out.append((int(parts[2], 16), float(parts[3]), data))
+        return out
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _reader(clients: list[Client], stop: threading.Event) -> None:
+    sel = selectors.DefaultSelector()
+    for c in clients:
+        c.sock.setblocking(False)
+        sel.register(c.sock, selectors.EVENT_READ, c)
+    try:
+        while not stop.is_set():
+            for key, _ in sel.select(0.05):
+                c = key.data
+                try:
+                    chunk = c.sock.recv(1 << 16)
+                except BlockingIOError:
+                    continue
+                if chunk:
+                    c.rx += chunk
+    finally:
+        sel.close()
+
+
+@dataclass
+class Traffic:
+    """What was offered."""
+
+    cycles: int = 0
+    #: cycles after which the generator re-anchored its deadlines (it fell behind)
+    late_cycles: int = 0
+    flood_offered: int = 0
+    #: (sender name, id) -> number of frames sent
+    sent: dict[tuple[str, int], int] | None = None
+
+
+def _control(senders: dict[str, Client], stop: threading.Event, t: Traffic) -> None:
+    """The 1 kHz control traffic, paced on absolute deadlines, sequence numbers in the data."""
+    m, d1, d2, s = senders["master"], senders["drive1"], senders["drive2"], senders["sensor"]
+    sent: dict[tuple[str, int], int] = defaultdict(int)
+    late = [0]
+    k = 0
+    t0 = time.monotonic()
+    while not stop.is_set():
+        seq = struct.pack("<H", k & 0xFFFF)
+        m.sock.sendall(
+            Client.line(0x080, bytes((k & 0xFF,)))
+            + Client.line(0x201, seq)
+            + Client.line(0x202, seq)
+        )
+        for c, cob_m, cob_s in ((d1, 0x181, 0x281), (d2, 0x182, 0x282)):
+            blob = Client.line(cob_m, seq + b"\0" * 6)
+            sent[(c.name, cob_m)] += 1
+            if k % 2 == 0:
+                blob += Client.line(cob_s, seq + b"\0\0")
+                sent[(c.name, cob_s)] += 1
+            c.sock.sendall(blob)
+        for cob in (0x080, 0x201, 0x202):
+            sent[(m.name, cob)] += 1
+        if k % 10 == 0:
+            s.sock.sendall(Client.line(0x183, seq + b"\0\0\0"))
+            sent[(s.name, 0x183)] += 1
+        k += 1
+        delay = t0 + k * PERIOD_S - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        elif delay < -PERIOD_S:  # fell behind: re-anchor rather than send a burst
+            t0 -= delay
+            late[0] += 1
+    t.cycles = k
+    t.late_cycles = late[0]
+    t.sent = dict(sent)
+
+
+def _flood(c: Client, stop: threading.Event, t: Traffic) -> None:
+    """8-byte frames on FLOOD_ID at FLOOD_FPS, written in 1 ms batches."""
+    frame = Client.line(FLOOD_ID, b"\xaa" * 8)
+    n = 0
+    t0 = time.monotonic()
+    while not stop.is_set():
+        due = int((time.monotonic() - t0) * FLOOD_FPS) - n
+        if due > 0:
+            c.sock.sendall(frame * due)
+            n += due
+        time.sleep(PERIOD_S)
+    t.flood_offered = n
+
+
+@pytest.fixture(scope="module")
+def loaded(
+    server: tuple[int, Any, Any],
+) -> Iterator[tuple[dict[str, Client], Traffic, dict[str, Any]]]:
+    port, cmd_q, out_q = server
+    names = ["master", "drive1", "drive2", "sensor", "log1", "log2", "log3", "log4"]
+    clients = {n: Client(port) for n in names}
+    flood = Client(port, listen=False)  # sends only: it never reads, it must not be kicked
+    stop, stop_rx = threading.Event(), threading.Event()
+    traffic = Traffic()
+    rx = threading.Thread(target=_reader, args=(list(clients.values()), stop_rx), daemon=True)
+    rx.start()
+    time.sleep(0.1)  # past the rawmode handshake grace
+    workers = [
+        threading.Thread(target=_control, args=(clients, stop, traffic), daemon=True),
+        threading.Thread(target=_flood, args=(flood, stop, traffic), daemon=True),
+    ]
+    for w in workers:
+        w.start()
+    time.sleep(RUN_S)
+    stop.set()
+    for w in workers:
+        w.join(10)
+    time.sleep(1.0)  # let the backlog drain (and the flood's queue overflow settle)
+    stop_rx.set()
+    rx.join(10)
+    cmd_q.put("stats")
+    stats = out_q.get(timeout=30)
+    clients["flood"] = flood
+    yield clients, traffic, stats
+    for c in clients.values():
+        c.close()
+
+
+CONTROL_IDS = {
+    "master": (0x080, 0x201, 0x202),
+    "drive1": (0x181, 0x281),
+    "drive2": (0x182, 0x282),
+    "sensor": (0x183,),
+}
+
+
+def test_every_control_frame_arrives_in_order_at_every_client(loaded: Any) -> None:
+    clients, traffic, _ = loaded
+    assert traffic.cycles > 0.5 * RUN_S / PERIOD_S  # the generator kept (roughly) its pace
+    for rx_name, rx in clients.items():
+        if rx_name == "flood":
+            continue
+        got: dict[int, list[int]] = defaultdict(list)
+        for cob, _, data in rx.frames():
+            if cob != FLOOD_ID:
+                got[cob].append(data[0] if cob == 0x080 else struct.unpack_from("<H", data)[0])
+        for sender, ids in CONTROL_IDS.items():
+            if sender == rx_name:  # never echoed to its sender
+                assert all(not got[cob] for cob in ids)
+                continue
+            for cob in ids:
+                n = traffic.sent[(clients[sender].name, cob)]
+                step = {0x281: 2, 0x282: 2, 0x183: 10}.get(cob, 1)
+                expect = [(i * step) & (0xFF if cob == 0x080 else 0xFFFF) for i in range(n)]
+                assert got[cob] == expect, f"{rx_name}: frames of 0x{cob:03X} lost or reordered"
+
+
+def test_control_frames_wait_at_most_one_period_on_the_bus_clock(loaded: Any) -> None:
+    _, _, stats = loaded
+    assert stats["arbitration"]
+    waits = dict(stats["max_wait_us_by_id"])
+    for ids in CONTROL_IDS.values():
+        for cob in ids:
+            assert waits.get(cob, 0.0) <= PERIOD_S * 1e6, (hex(cob), waits.get(cob))
+
+
+def test_the_flood_is_what_gets_throttled(loaded: Any) -> None:
+    clients, traffic, stats = loaded
+    throttled = dict(stats["throttled_by_client"])
+    assert throttled.get(clients["flood"].name, 0) > 0.1 * traffic.flood_offered
+    for name, c in clients.items():
+        if name != "flood":
+            assert throttled.get(c.name, 0) == 0, name
+    # what the listeners got of the flood is what the wire had room for, not what was offered
+    delivered = sum(1 for cob, _, _ in clients["log1"].frames() if cob == FLOOD_ID)
+    assert 0 < delivered < traffic.flood_offered
+    assert stats["clients_dropped"] == 0  # nobody kicked: the flood is throttled, not cut off
+    assert stats["bad_total"] == 0

@@ -1,0 +1,383 @@
+"""A saturated bus: arbitration at the configured bitrate (sim.arbitration, sim.bus_server).
+
+The model is tested on synthetic time first (deterministic: the arbiter reads no clock),
+then over TCP with eight socketcand clients carrying the full 1 kHz control traffic plus a
+flood client at the bitrate's limit.
+
+The timing bound stated and checked here: on a saturated bus, a control frame waits at most
+one control cycle's worth of frames ahead of it plus one worst-case frame in transmission,
+(bits of the largest cycle + 135) / bitrate = 800 µs at 1 Mbit/s, under one 1 ms period,
+so every frame of cycle k is out before SYNC k+1.
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+from collections.abc import Hashable, Iterator
+from dataclasses import dataclass, field
+
+import pytest
+
+from drivers.budget import frame_bits
+from drivers.config import SeekerConfig
+from drivers.errors import BusError
+from sim.arbitration import Arbiter, ArbitrationSettings, Offer, priority
+from sim.bus_server import BusServer
+from sim.traffic import RawPeer, control_elements, send_element, sync_counter
+
+CFG = SeekerConfig()
+PERIOD_S = CFG.control.period_ns / 1e9
+BITRATE = CFG.bus.bitrate
+SETTINGS = ArbitrationSettings.from_config(CFG)
+FLOOD_ID = 0x7F0
+_U32 = struct.Struct("<I")
+#: 8-byte standard frames back to back fill the bitrate exactly
+FLOOD_RATE_HZ = BITRATE / frame_bits(8)
+
+
+@dataclass(frozen=True)
+class Tx:
+    """A frame offered at ``t_s`` by ``origin`` with sequence ``seq`` (cycle or flood index)."""
+
+    arbitration_id: int
+    is_extended_id: bool
+    data: bytes
+    origin: Hashable
+    t_s: float
+    seq: int
+
+
+def control_cycle(k: int, t0_s: float = 0.0, period_s: float = PERIOD_S) -> list[Tx]:
+    """One cycle of the controller, both drives (status TPDO every 2nd SYNC) as the
+    configuration defines it: SYNC, TPDOs right after it, torque RPDOs 0.3 periods later."""
+    t = t0_s + k * period_s
+    out = [Tx(CFG.control.sync_cob_id, False, bytes([sync_counter(k)]), "master", t, k)]
+    for i, d in enumerate(CFG.drives):
+        name = f"drive{i + 1}"
+        assert d.tpdo_motion and d.tpdo_status and d.rpdo_torque
+        out.append(Tx(d.tpdo_motion.cob_id, False, bytes(8), name, t + 20e-6, k))
+        if k % d.tpdo_status.transmission_type == 0:
+            out.append(Tx(d.tpdo_status.cob_id, False, bytes(4), name, t + 20e-6, k))
+    for d in CFG.drives:
+        assert d.rpdo_torque
+        out.append(Tx(d.rpdo_torque.cob_id, False, bytes(2), "master", t + 0.3 * period_s, k))
+    return out
+
+
+def flood(duration_s: float, rate_hz: float = FLOOD_RATE_HZ) -> list[Tx]:
+    n = int(duration_s * rate_hz)
+    return [Tx(FLOOD_ID, False, bytes(8), "flood", i / rate_hz, i) for i in range(n)]
+
+
+@dataclass
+class Run:
+    """What a simulated server did with every offered frame."""
+
+    delivered: list[tuple[float, Tx]] = field(default_factory=list)  # (wall time, frame)
+    verdicts: dict[int, Offer] = field(default_factory=dict)  # by id(Tx)
+
+
+def simulate(offers: list[Tx], arbiter: Arbiter[Tx]) -> Run:
+    """Feed the offers in time order, releasing waiting frames exactly when the arbiter
+    says they may go (what the server's select timeout does)."""
+    run = Run()
+    now = 0.0
+
+    def release_until(t_s: float) -> None:
+        nonlocal now
+        while True:
+            w = arbiter.wait_s(now)
+            if w is None or now + w > t_s:
+                return
+            now += w
+            frame = arbiter.pop_ready(now)
+            if frame is not None:
+                run.delivered.append((now, frame))
+
+    for tx in sorted(offers, key=lambda x: x.t_s):
+        release_until(tx.t_s)
+        now = max(now, tx.t_s)
+        verdict = arbiter.offer(tx, now)
+        run.verdicts[id(tx)] = verdict
+        if verdict is Offer.NOW:
+            run.delivered.append((now, tx))
+        elif verdict is Offer.QUEUED:
+            release_until(now)
+    release_until(1e9)
+    return run
+
+
+def _cycle_bits() -> int:
+    """Worst-case bits of the largest control cycle (with the status TPDOs)."""
+    return sum(frame_bits(len(tx.data)) for tx in control_cycle(0))
+
+
+# ----------------------------------------------------------------- the model, synthetic time
+
+
+def test_control_traffic_alone_passes_without_added_latency() -> None:
+    cycles = 2000
+    offers = [tx for k in range(cycles) for tx in control_cycle(k)]
+    assert _cycle_bits() / (BITRATE * PERIOD_S) < 0.7  # ~57 % average, 66.5 % on even cycles
+    arb: Arbiter[Tx] = Arbiter(BITRATE, SETTINGS)
+    run = simulate(offers, arb)
+    assert set(run.verdicts.values()) == {Offer.NOW}
+    assert [tx for _, tx in run.delivered] == sorted(offers, key=lambda x: x.t_s)
+    assert all(t == tx.t_s for t, tx in run.delivered)  # delivered when offered
+    st = arb.stats()
+    assert (st.queued_total, st.dropped_total, st.max_wait_s) == (0, 0, 0.0)
+
+
+def test_lockstep_faster_than_real_time_is_not_throttled() -> None:
+    """SYNC every 0.3 ms of wall time: each SYNC stands for one period of bus time."""
+    offers = [tx for k in range(2000) for tx in control_cycle(k, period_s=0.3e-3)]
+    arb: Arbiter[Tx] = Arbiter(BITRATE, SETTINGS)
+    run = simulate(offers, arb)
+    assert set(run.verdicts.values()) == {Offer.NOW}
+    # without the SYNC rule the same traffic (190 % of the bitrate) queues and waits
+    wall_only: Arbiter[Tx] = Arbiter(BITRATE, ArbitrationSettings(sync_period_s=0.0))
+    simulate(offers, wall_only)
+    assert wall_only.stats().queued_total > 0
+
+
+def test_a_flood_at_the_bitrate_limit_loses_its_own_frames_only() -> None:
+    cycles = 1000
+    duration_s = cycles * PERIOD_S
+    control = [tx for k in range(cycles) for tx in control_cycle(k)]
+    flooding = flood(duration_s)
+    arb: Arbiter[Tx] = Arbiter(BITRATE, SETTINGS)
+    run = simulate(control + flooding, arb)
+    delivered = [tx for _, tx in run.delivered]
+    # every control frame arrives, each sender's in the order sent
+    ctl = [tx for tx in delivered if tx.origin != "flood"]
+    assert len(ctl) == len(control)
+    for origin in ("master", "drive1", "drive2"):
+        sent = [tx for tx in control if tx.origin == origin]
+        assert [tx for tx in ctl if tx.origin == origin] == sent
+    # on time: within the stated bound, and before the next SYNC
+    bound_s = (_cycle_bits() + frame_bits(8)) / BITRATE
+    assert bound_s < PERIOD_S
+    waits = [t - tx.t_s for t, tx in run.delivered if tx.origin != "flood"]
+    assert max(waits) <= bound_s + 1e-12
+    assert max(waits) > 0  # the bus was saturated: some control frames did wait
+    sync_times = [t for t, tx in run.delivered if tx.arbitration_id == CFG.control.sync_cob_id]
+    for t, tx in run.delivered:
+        if tx.origin != "flood" and tx.seq + 1 < cycles:
+            assert t < sync_times[tx.seq + 1]
+    # the flood is what was dropped, and it was throttled to what the bus had left
+    st = arb.stats()
+    assert st.dropped_total > 0
+    assert arb.dropped_by_origin == {"flood": st.dropped_total}
+    got = [tx.seq for tx in delivered if tx.origin == "flood"]
+    assert got == sorted(got) and len(got) + st.dropped_total == len(flooding)
+    # the bus never carried more than the bitrate (plus one window of burst)
+    end = max(t for t, _ in run.delivered)
+    carried = sum(frame_bits(len(tx.data)) for tx in delivered)
+    assert carried <= BITRATE * (end + SETTINGS.window_s) + frame_bits(8) + 1  # 1: rounding
+    assert carried >= 0.95 * BITRATE * duration_s  # and it was kept busy
+
+
+def test_arbitration_order_lowest_id_first_fifo_per_sender() -> None:
+    arb: Arbiter[Tx] = Arbiter(BITRATE, ArbitrationSettings(window_s=0.0, sync_period_s=0.0))
+    first = Tx(0x700, False, bytes(8), "a", 0.0, 0)
+    assert arb.offer(first, 0.0) is Offer.NOW  # the wire is busy for 135 µs
+    queued = [
+        Tx(0x300, False, bytes(8), "b", 0.0, 1),
+        Tx(0x100, False, bytes(8), "b", 0.0, 2),  # behind 0x300 in b's queue
+        Tx(0x200, False, bytes(8), "c", 0.0, 3),
+        Tx(0x200 << 18, True, bytes(8), "d", 0.0, 4),  # same base id as 0x200, extended
+        Tx(0x050, False, bytes(8), "e", 0.0, 5),
+    ]
+    assert [arb.offer(tx, 0.0) for tx in queued] == [Offer.QUEUED] * 5
+    order = []
+    now = 0.0
+    while arb.pending:
+        w = arb.wait_s(now)
+        assert w is not None
+        now += w
+        tx = arb.pop_ready(now)
+        assert tx is not None
+        order.append(tx.seq)
+    assert order == [5, 3, 4, 1, 2]
+    assert priority(0x200, False) < priority(0x200 << 18, True) < priority(0x201, False)
+
+
+def test_a_full_transmit_queue_drops_the_excess_and_counts_it() -> None:
+    arb: Arbiter[Tx] = Arbiter(BITRATE, ArbitrationSettings(window_s=0.0, max_pending=3))
+    assert arb.offer(Tx(0x10, False, b"", "x", 0.0, 0), 0.0) is Offer.NOW
+    verdicts = [arb.offer(Tx(0x10, False, b"", "x", 0.0, i), 0.0) for i in range(1, 6)]
+    assert verdicts == [Offer.QUEUED] * 3 + [Offer.DROPPED] * 2
+    assert arb.offer(Tx(0x11, False, b"", "y", 0.0, 9), 0.0) is Offer.QUEUED  # own queue
+    assert arb.dropped_by_origin == {"x": 2}
+    assert arb.stats().pending == 4
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"window_s": -1.0}, {"max_pending": 0}, {"sync_period_s": 2.0}],
+)
+def test_bad_settings_are_refused(kwargs: dict[str, float]) -> None:
+    with pytest.raises(BusError, match=next(iter(kwargs)).split("_")[0]):
+        ArbitrationSettings(**kwargs)  # type: ignore[arg-type]
+    with pytest.raises(BusError, match="bitrate"):
+        Arbiter(0)
+
+
+# ----------------------------------------------------------------- over TCP, 8 clients + flood
+
+
+def _pace(t0: float, k: int, period_s: float) -> None:
+    wait = t0 + k * period_s - time.monotonic()
+    if wait > 0:
+        time.sleep(wait)
+
+
+@pytest.fixture
+def loaded_bus() -> Iterator[BusServer]:
+    with BusServer(port=0, bitrate=BITRATE, arbitration=SETTINGS) as srv:
+        yield srv
+
+
+def test_eight_clients_at_1khz_and_a_flood_over_tcp(loaded_bus: BusServer) -> None:
+    srv = loaded_bus
+    cycles = 1500
+    names = ["master", "drive1", "drive2", "sensor", "logger", "dump", "probe", "monitor"]
+    peers = {n: RawPeer(srv.port, n) for n in names}
+    flooder = RawPeer(srv.port, "flood", raw=False)  # sends only: it never reads its socket
+    flood_name = flooder.address
+    flood_sent = [0]
+    running = threading.Event()
+    running.set()
+    try:
+        time.sleep(0.1)  # past the handshake grace
+        t0 = time.monotonic() + 0.05
+
+        def control(name: str) -> None:
+            for k in range(cycles):
+                _pace(t0, k, PERIOD_S)
+                peers[name].send(control_elements(CFG, k)[name])
+
+        def flood_loop() -> None:
+            while running.is_set():
+                due = int((time.monotonic() - t0) * FLOOD_RATE_HZ) - flood_sent[0]
+                if due > 0:
+                    batch = b"".join(
+                        send_element(FLOOD_ID, _U32.pack(flood_sent[0] + i) + bytes(4))
+                        for i in range(due)
+                    )
+                    flooder.send(batch)
+                    flood_sent[0] += due
+                time.sleep(PERIOD_S)
+
+        threads = [
+            threading.Thread(target=control, args=(n,)) for n in ("master", "drive1", "drive2")
+        ]
+        threads.append(threading.Thread(target=flood_loop))
+        for t in threads:
+            t.start()
+        for t in threads[:3]:
+            t.join(60)
+        running.clear()
+        threads[3].join(10)
+        # wait until the server has nothing left waiting and every observer saw the last SYNC
+        deadline = time.monotonic() + 20
+        last_sync = sync_counter(cycles - 1)
+        while time.monotonic() < deadline:
+            done = all(
+                p.seen.get(CFG.control.sync_cob_id, [None])[-1] == last_sync
+                for n, p in peers.items()
+                if n != "master"
+            )
+            if done and srv.stats().pending_frames == 0:
+                break
+            time.sleep(0.05)
+        time.sleep(0.2)
+        st = srv.stats()
+    finally:
+        running.clear()
+        for p in (*peers.values(), flooder):
+            p.close()
+
+    expected: dict[int, list[int]] = {
+        CFG.control.sync_cob_id: [sync_counter(k) for k in range(cycles)],
+    }
+    for d in CFG.drives:
+        assert d.tpdo_motion and d.tpdo_status and d.rpdo_torque
+        expected[d.tpdo_motion.cob_id] = list(range(cycles))
+        expected[d.tpdo_status.cob_id] = list(range(0, cycles, d.tpdo_status.transmission_type))
+        expected[d.rpdo_torque.cob_id] = list(range(cycles))
+    senders: dict[str, set[int]] = {"master": {CFG.control.sync_cob_id}}
+    for i, d in enumerate(CFG.drives):
+        assert d.tpdo_motion and d.tpdo_status and d.rpdo_torque
+        senders["master"].add(d.rpdo_torque.cob_id)
+        senders[f"drive{i + 1}"] = {d.tpdo_motion.cob_id, d.tpdo_status.cob_id}
+    for name, peer in peers.items():
+        own = senders.get(name, set())
+        for cob, seqs in expected.items():
+            if cob in own:
+                assert cob not in peer.seen, f"{name} got its own 0x{cob:03X} back"
+                continue
+            # every control frame, once, in order
+            assert peer.seen.get(cob) == seqs, f"{name}: 0x{cob:03X} lost or reordered"
+        got = peer.seen.get(FLOOD_ID, [])
+        assert got == sorted(got) and len(set(got)) == len(got)
+        assert len(got) + st.throttled_total == flood_sent[0], name
+    # the flood was the one throttled, and only it
+    assert st.arbitration and st.throttled_total > 0
+    assert st.throttled_by_client == ((flood_name, st.throttled_total),)
+    assert st.clients_dropped == 0 and st.dropped_total == 0
+    assert flood_sent[0] >= 0.9 * FLOOD_RATE_HZ * cycles * PERIOD_S  # it did flood
+    ctl_waits = [w for cob, w in st.max_wait_us_by_id if cob != FLOOD_ID]
+    print(
+        f"flood sent {flood_sent[0]}, throttled {st.throttled_total}; longest control wait "
+        f"{max(ctl_waits, default=0.0):.0f} us (bus clock); by id {st.max_wait_us_by_id}"
+    )
+    assert "throttled" in st.line() and flood_name in st.line()
+
+
+def test_the_unlimited_bus_carries_a_flood_untouched() -> None:
+    with BusServer(port=0, arbitration=None) as srv:
+        rx = RawPeer(srv.port, "rx")
+        tx = RawPeer(srv.port, "tx", raw=False)
+        try:
+            time.sleep(0.1)
+            n = 3000  # ~0.4 s of a 1 Mbit/s bus, sent in one go
+            tx.send(b"".join(send_element(FLOOD_ID, _U32.pack(i) + bytes(4)) for i in range(n)))
+            deadline = time.monotonic() + 10
+            while len(rx.seen.get(FLOOD_ID, [])) < n and time.monotonic() < deadline:
+                time.sleep(0.02)
+            st = srv.stats()
+        finally:
+            rx.close()
+            tx.close()
+    assert rx.seen[FLOOD_ID] == list(range(n))
+    assert not st.arbitration and st.throttled_total == 0 and st.queued_total == 0
+
+
+def test_the_same_burst_on_the_arbitrated_bus_keeps_order_and_drops_the_excess() -> None:
+    settings = ArbitrationSettings(max_pending=500)
+    with BusServer(port=0, arbitration=settings) as srv:
+        rx = RawPeer(srv.port, "rx")
+        tx = RawPeer(srv.port, "tx", raw=False)
+        try:
+            time.sleep(0.1)
+            n = 3000
+            tx.send(b"".join(send_element(FLOOD_ID, _U32.pack(i) + bytes(4)) for i in range(n)))
+            deadline = time.monotonic() + 10
+            st = srv.stats()
+            while time.monotonic() < deadline:
+                st = srv.stats()
+                if st.pending_frames == 0 and st.frames_total + st.throttled_total == n:
+                    break
+                time.sleep(0.02)
+            time.sleep(0.1)
+        finally:
+            rx.close()
+            tx.close()
+    got = rx.seen.get(FLOOD_ID, [])
+    assert len(got) + st.throttled_total == n and st.throttled_total > 0
+    assert got == sorted(got)
+    # the transmit queue of 500 frames went out at the bitrate: what was dropped came after
+    assert got[: settings.max_pending] == list(range(settings.max_pending))

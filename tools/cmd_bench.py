@@ -1,0 +1,448 @@
+"""``seeker bench``: every benchmark of the project in one go, one table in BENCHMARKS.md.
+
+The benchmarks (``benchmarks/bench_*.py``) each print their own figures in their own format;
+this command calls their measuring functions through one adapter per benchmark, each in a
+child process of its own (``python -m tools.cmd_bench CHILD``, so that a benchmark's
+processes, signal handlers and real-time settings never mix), and collects the figures as
+rows of (benchmark, figure, median, unit, ratio). It then rewrites the ``## All benchmarks``
+section at the top of BENCHMARKS.md (the per-benchmark sections below it are left alone)
+with the machine (lscpu model name, cores), the date and the table, and prints the table.
+
+``--quick`` uses smaller counts (about two minutes here); the full run stays under ten.
+Exit codes: 0 every benchmark ran, 1 one failed (its row says why), 2 bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import ModuleType
+
+HELP = "run every benchmark (planner, bus, sim, control, logging, campaign) into BENCHMARKS.md"
+
+ROOT = Path(__file__).resolve().parent.parent
+BENCH_DIR = ROOT / "benchmarks"
+SECTION_TITLE = "## All benchmarks (`seeker bench`)"
+#: wall-clock limit of one benchmark's child process [s]
+CHILD_TIMEOUT_S = 420.0
+
+
+@dataclass(frozen=True)
+class Row:
+    """One figure: its median (or the benchmark's own summary statistic), unit and ratio."""
+
+    bench: str
+    figure: str
+    median: float
+    unit: str
+    ratio: str = ""
+    note: str = ""
+
+
+# --------------------------------------------------------------------------- adapters
+
+
+def _module(name: str) -> ModuleType:
+    """Import benchmarks/<name>.py as a top-level module (multiprocessing can find it)."""
+    if str(BENCH_DIR) not in sys.path:
+        sys.path.insert(0, str(BENCH_DIR))
+    if str(ROOT) not in sys.path:
+        sys.path.insert(0, str(ROOT))
+    return importlib.import_module(name)
+
+
+def _period_us() -> float:
+    from drivers.config import SeekerConfig
+
+    return SeekerConfig().control.period_ns / 1e3
+
+
+def bench_planner(quick: bool) -> list[Row]:
+    m = _module("bench_planner")
+    period = _period_us()
+    med_s, _, err = m.bench_solver(m.Grid(), 2 if quick else 5)
+    sample_us, _ = m.bench_sample(10 if quick else 50)
+    step_us, start_us = m.bench_streamer(10 if quick else 30)
+    ideal_ms, ruckig_ms = m.bench_cost(5 if quick else 20)
+    return [
+        Row(
+            "planner",
+            "numeric solver, L = 1 m, A = 1 m/s², default grid",
+            med_s * 1e3,
+            "ms",
+            f"J/J* − 1 = {err:.1e}",
+        ),
+        Row(
+            "planner",
+            "Profile.sample per 1 kHz tick",
+            sample_us,
+            "µs",
+            f"{sample_us / period:.4f} of the period",
+        ),
+        Row(
+            "planner",
+            "ReturnStreamer.step (Ruckig) per tick",
+            step_us,
+            "µs",
+            f"{step_us / period:.4f} of the period",
+        ),
+        Row("planner", "ReturnStreamer.start (once per detection)", start_us, "µs"),
+        Row(
+            "planner",
+            "expected_time_s, Ruckig return (r = 15 mm)",
+            ruckig_ms,
+            "ms",
+            f"{ruckig_ms / ideal_ms:.1f} × the ideal return ({ideal_ms:.2f} ms)",
+        ),
+    ]
+
+
+def bench_bus(quick: bool) -> list[Row]:
+    m = _module("bench_bus")
+    k = 5 if quick else 1
+    control_fps = 6000.0  # SYNC + 2 torque + 2 motion TPDOs per ms + status every 2nd ms
+    slow = m.run("1 kHz", 5000 // k, 1000.0)
+    flat = m.run("flat out", 100_000 // k, 0.0)
+    rate, med_us, p99_us = m.run_lockstep(20_000 // k)
+    cost_us, server_fps = m.run_server_cost(200_000 // k)
+    lossy = "" if slow.lost == flat.lost == 0 else f"lost {slow.lost} + {flat.lost} frames"
+    return [
+        Row(
+            "bus",
+            "one-way latency at 1 kHz, two stock clients",
+            slow.lat_median_us,
+            "µs",
+            f"p99 {slow.lat_p99_us:.0f} µs = {slow.lat_p99_us / slow.lat_median_us:.1f} × median",
+            lossy,
+        ),
+        Row(
+            "bus",
+            "throughput flat out, two stock clients",
+            flat.frames_per_s,
+            "frames/s",
+            f"{flat.frames_per_s / control_fps:.1f} × the 1 kHz control traffic",
+        ),
+        Row(
+            "bus",
+            "lockstep SYNC round trip, cycle time",
+            med_us,
+            "µs",
+            f"{rate / 1000.0:.2f} × real time (p99 {p99_us:.0f} µs)",
+        ),
+        Row(
+            "bus",
+            "server CPU per frame (raw clients)",
+            cost_us,
+            "µs",
+            f"{server_fps / control_fps:.1f} × the control traffic",
+        ),
+    ]
+
+
+def bench_sim(quick: bool) -> list[Row]:
+    m = _module("bench_sim")
+    n = 1000 if quick else 5000
+    period = _period_us()
+    substeps = m.CFG.sim_control.physics_substeps
+    physics = statistics.median(m.bench_physics(substeps, n) for _ in range(3))
+    handle = statistics.median(m.bench_handle(n) for _ in range(3))
+    proc_rate, proc_to = m.bench_socketcand_process(n)
+    emb_rate, emb_to = m.bench_socketcand_embedded(n)
+
+    def row(figure: str, rate: float, timeouts: int | None = None) -> Row:
+        note = "" if not timeouts else f"{timeouts} lockstep timeouts"
+        return Row(
+            "simulator",
+            figure,
+            period / rate,
+            "µs per 1 ms period",
+            f"{rate:.2f} simulated s per wall s",
+            note,
+        )
+
+    return [
+        row(f"physics alone (Pinocchio ABA, RK4 × {substeps})", physics),
+        row("simulator, Simulator.handle, no bus", handle),
+        row("simulator over socketcand, `seeker sim` in another process", proc_rate, proc_to),
+        row("simulator over socketcand, embedded", emb_rate, emb_to),
+    ]
+
+
+def bench_control(quick: bool) -> list[Row]:
+    m = _module("bench_control")
+    res = m.bench(1.0 if quick else 5.0)
+    rows = []
+    for pace in ("lockstep", "realtime"):
+        e = res[pace]
+        reasons = ", ".join(f"{k} {v}" for k, v in sorted(e["stop_reasons"].items()))
+        note = f"{e['trials']} trials: {reasons}"
+        rows.append(
+            Row(
+                "controller",
+                f"{pace}: compute per cycle",
+                e["compute_median_us"],
+                "µs",
+                f"p99 {e['compute_p99_us']:.0f} µs; "
+                f"{e['compute_median_us'] / _period_us():.2f} of the period",
+                note,
+            )
+        )
+        if pace == "lockstep":
+            rows.append(
+                Row(
+                    "controller",
+                    "lockstep: simulated s per wall s",
+                    e["simulated_s_per_wall_s"],
+                    "×",
+                    "",
+                    note,
+                )
+            )
+        else:
+            rows.append(
+                Row(
+                    "controller",
+                    "realtime: lateness of the SYNC deadline",
+                    e["lateness_p50_us"],
+                    "µs",
+                    f"p99 {e['lateness_p99_us']:.0f} µs, max {e['lateness_max_us']:.0f} µs; "
+                    f"missed {e['missed_cycles']}/{e['cycles']} cycles",
+                    note,
+                )
+            )
+    return rows
+
+
+def bench_log(quick: bool) -> list[Row]:
+    m = _module("bench_log")
+    rows = []
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        null = m.per_call_us(m.NullSink(), 2000 if quick else 5000, 10 if quick else 30)
+        rec = m._recorder(str(tmp / "calls.mcap"), "thread")
+        recd = m.per_call_us(rec, 2000 if quick else 5000, 10 if quick else 30)
+        rec.close()
+        for call in ("can_frame", "cycle"):
+            rows.append(
+                Row(
+                    "logging",
+                    f"recorder {call} call (thread writer)",
+                    recd[call],
+                    "µs",
+                    f"{recd[call] / max(null[call], 1e-9):.0f} × NullSink",
+                )
+            )
+        seconds = 1.0 if quick else 3.0
+        bare = m.synthetic_loop(m.NullSink(), seconds)
+        rec = m._recorder(str(tmp / "loop.mcap"), "thread")
+        logged = m.synthetic_loop(rec, seconds)
+        stats = rec.close()
+        rows.append(
+            Row(
+                "logging",
+                "synthetic 1 kHz loop with recording: compute",
+                logged["compute_p50_us"],
+                "µs",
+                f"{logged['compute_p50_us'] / bare['compute_p50_us']:.2f} × without "
+                f"({bare['compute_p50_us']:.0f} µs)",
+                f"lateness p99 {logged['late_p99_us']:.0f} µs vs {bare['late_p99_us']:.0f} µs",
+            )
+        )
+        rows.append(
+            Row(
+                "logging",
+                "MCAP bytes per simulated second (synthetic loop)",
+                stats.bytes / seconds / 1024,
+                "KiB/s",
+                "",
+                f"dropped {stats.dropped}",
+            )
+        )
+        targets = 1 if quick else 2
+        one = m.campaign_rate(tmp, 1, targets)
+        two = m.campaign_rate(tmp, 2, targets)
+        rows.append(Row("campaign", "trials per minute, 1 worker", one, "trials/min"))
+        rows.append(
+            Row(
+                "campaign",
+                "trials per minute, 2 workers",
+                two,
+                "trials/min",
+                f"{two / one:.2f} × 1 worker",
+            )
+        )
+    return rows
+
+
+ADAPTERS: dict[str, Callable[[bool], list[Row]]] = {
+    "planner": bench_planner,
+    "bus": bench_bus,
+    "simulator": bench_sim,
+    "controller": bench_control,
+    "logging": bench_log,
+}
+
+
+# --------------------------------------------------------------------------- the command
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--quick", action="store_true", help="smaller counts (~2 minutes)")
+    parser.add_argument(
+        "--out",
+        default=str(ROOT / "BENCHMARKS.md"),
+        metavar="FILE.md",
+        help="Markdown file whose 'All benchmarks' section is rewritten (default BENCHMARKS.md)",
+    )
+    parser.add_argument(
+        "--only",
+        default=None,
+        metavar="NAMES",
+        help=f"comma-separated subset of {', '.join(ADAPTERS)} (default: all)",
+    )
+
+
+def machine() -> str:
+    """lscpu's model name and the number of CPUs, e.g. "Intel Xeon ... (2 CPUs)"."""
+    model = ""
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
+        for line in out.splitlines():
+            if line.startswith("Model name:"):
+                model = line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return f"{model or 'unknown CPU'} ({os.cpu_count()} CPUs)"
+
+
+def _run_child(name: str, quick: bool) -> tuple[list[Row], str]:
+    """Run one adapter in a child process; (rows, error text or "")."""
+    cmd = [sys.executable, "-m", "tools.cmd_bench", name] + (["--quick"] if quick else [])
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    try:
+        proc = subprocess.run(
+            cmd, capture_output=True, text=True, cwd=ROOT, env=env, timeout=CHILD_TIMEOUT_S
+        )
+    except subprocess.TimeoutExpired:
+        return [], f"did not finish within {CHILD_TIMEOUT_S:.0f} s"
+    for line in reversed(proc.stdout.splitlines()):
+        if line.startswith("ROWS "):
+            return [Row(**r) for r in json.loads(line[5:])], ""
+    tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+    return [], f"exit {proc.returncode}: {tail}"
+
+
+def _fmt(x: float) -> str:
+    if x != x:
+        return "–"
+    if abs(x) >= 1000:
+        return f"{x:,.0f}"
+    if abs(x) >= 10:
+        return f"{x:.1f}"
+    return f"{x:.3g}"
+
+
+def table(rows: list[Row]) -> str:
+    lines = ["| benchmark | figure | median | unit | ratio | note |", "|---|---|---:|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r.bench} | {r.figure} | {_fmt(r.median)} | {r.unit} | {r.ratio} | {r.note} |"
+        )
+    return "\n".join(lines)
+
+
+def section(rows: list[Row], quick: bool, took_s: float, load: tuple[float, float]) -> str:
+    date = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    cmd = "seeker bench --quick" if quick else "seeker bench"
+    return "\n".join(
+        [
+            SECTION_TITLE,
+            "",
+            f"Machine: {machine()}. Date: {date}. Command: `{cmd}` ({took_s:.0f} s; 1-minute "
+            f"load average {load[0]:.1f} before, {load[1]:.1f} after). Every figure below was "
+            "measured in this run; the sections after this one are written by the individual "
+            "benchmarks and carry their own dates.",
+            "",
+            table(rows),
+            "",
+        ]
+    )
+
+
+def rewrite(path: Path, text: str) -> None:
+    """Replace the 'All benchmarks' section of ``path`` (or put it first) with ``text``."""
+    old = path.read_text(encoding="utf-8") if path.exists() else "# Benchmarks\n"
+    head, sep, rest = old.partition(SECTION_TITLE)
+    if sep:
+        nxt = rest.find("\n## ")
+        tail = rest[nxt + 1 :] if nxt >= 0 else ""
+        new = head + text + ("\n" + tail if tail else "")
+    else:
+        lines = old.splitlines(keepends=True)
+        at = next((i for i, ln in enumerate(lines) if ln.startswith("## ")), len(lines))
+        new = "".join(lines[:at]).rstrip("\n") + "\n\n" + text + "\n" + "".join(lines[at:])
+    path.write_text(new, encoding="utf-8")
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.errors import ConfigError
+
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise ConfigError(
+            "--out", args.out, f"a file in an existing directory ({out.parent} is not one)"
+        )
+    if out.suffix != ".md":
+        raise ConfigError("--out", args.out, "a Markdown file name ending in .md")
+    names = list(ADAPTERS)
+    if args.only:
+        names = [n.strip() for n in args.only.split(",") if n.strip()]
+        unknown = [n for n in names if n not in ADAPTERS]
+        if unknown or not names:
+            raise ConfigError(
+                "--only", args.only, f"comma-separated names from {', '.join(ADAPTERS)}"
+            )
+    load0 = os.getloadavg()[0]
+    t0 = time.monotonic()
+    rows: list[Row] = []
+    failed = 0
+    for name in names:
+        print(f"seeker bench: {name} ...", file=sys.stderr, flush=True)
+        t1 = time.monotonic()
+        got, error = _run_child(name, args.quick)
+        if error:
+            failed += 1
+            rows.append(Row(name, "(benchmark failed)", float("nan"), "", "", error))
+            print(f"seeker bench: {name} failed: {error}", file=sys.stderr, flush=True)
+        rows.extend(got)
+        print(f"seeker bench: {name} took {time.monotonic() - t1:.0f} s", file=sys.stderr)
+    text = section(rows, args.quick, time.monotonic() - t0, (load0, os.getloadavg()[0]))
+    rewrite(out, text)
+    print(text)
+    print(f"wrote {out}")
+    return 1 if failed else 0
+
+
+def _child_main(argv: list[str]) -> int:
+    """Child process: run one adapter and print its rows as one JSON line."""
+    name = argv[0]
+    quick = "--quick" in argv[1:]
+    sys.stdout.flush()
+    rows = ADAPTERS[name](quick)
+    print("ROWS " + json.dumps([asdict(r) for r in rows]), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_child_main(sys.argv[1:]))
