@@ -12,10 +12,10 @@ same machine), so the figure includes both python-can clients, TCP on loopback a
 server. These transport runs use an unlimited bus (``arbitration=None``): 20,000 frames/s is
 far beyond what 1 Mbit/s carries (~7,400 8-byte frames/s).
 
-Load: the server with arbitration at 1 Mbit/s (the default) and, in one child process,
-eight raw socketcand clients carrying the 1 kHz control pattern of the configuration (SYNC +
-torque RPDOs from the master, TPDOs from both drives) plus a flood client at the bitrate's
-limit; every client checks that each control id arrives complete and in order.
+Load: the server with arbitration at 1 Mbit/s (the default) and eight raw socketcand
+clients with the 1 kHz control pattern of the configuration (master: SYNC + torque RPDOs,
+both drives: TPDOs; five observers that check every control id arrives complete and in
+order) plus a flood client, in two child processes (sim.traffic.run_load_pattern).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from drivers.bus import open_bus, socketcand_spec
 from drivers.config import SeekerConfig
 from sim.arbitration import ArbitrationSettings
 from sim.bus_server import BusServer, BusStats
-from sim.traffic import RawPeer, control_elements, send_element, sync_counter
+from sim.traffic import FLOOD_ID, LoadOutcome, run_load_pattern
 
 #: frame data: sequence number u32, low 32 bits of the sender's CLOCK_MONOTONIC [ns]
 _LAYOUT = struct.Struct("<II")
@@ -245,138 +245,59 @@ def run_server_cost(n: int) -> tuple[float, float]:
     return (c1 - c0) / count * 1e6, count / (t1 - t0)
 
 
-FLOOD_ID = 0x7F0
-_NAMES = ("master", "drive1", "drive2", "sensor", "logger", "dump", "probe", "monitor")
-
-
-def _load_clients(port: int, cycles: int, flood_hz: float, results: Any) -> None:
-    """Child process: 8 control clients at 1 kHz (+ a flood at flood_hz), then each client's
-    verdict: control frames complete and in order."""
-    import threading
-
-    cfg = SeekerConfig()
-    period_s = cfg.control.period_ns / 1e9
-    peers = {n: RawPeer(port, n) for n in _NAMES}
-    flooder = RawPeer(port, "flood", raw=False)
-    flood_sent = [0]
-    running = threading.Event()
-    running.set()
-    time.sleep(0.1)
-    t0 = time.monotonic() + 0.05
-
-    def control(name: str) -> None:
-        for k in range(cycles):
-            wait = t0 + k * period_s - time.monotonic()
-            if wait > 0:
-                time.sleep(wait)
-            peers[name].send(control_elements(cfg, k)[name])
-
-    def flood() -> None:
-        while running.is_set() and flood_hz > 0:
-            due = int((time.monotonic() - t0) * flood_hz) - flood_sent[0]
-            if due > 0:
-                base = flood_sent[0]
-                flooder.send(
-                    b"".join(
-                        send_element(FLOOD_ID, struct.pack("<I", base + i) + bytes(4))
-                        for i in range(due)
-                    )
-                )
-                flood_sent[0] += due
-            time.sleep(period_s)
-
-    threads = [threading.Thread(target=control, args=(n,)) for n in ("master", "drive1", "drive2")]
-    flood_thread = threading.Thread(target=flood)
-    for t in (*threads, flood_thread):
-        t.start()
-    for t in threads:
-        t.join()
-    running.clear()
-    flood_thread.join()
-    last = sync_counter(cycles - 1)
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline:
-        if all(
-            p.seen.get(cfg.control.sync_cob_id, [0])[-1] == last
-            for n, p in peers.items()
-            if n != "master"
-        ):
-            break
-        time.sleep(0.05)
-    time.sleep(0.5)  # the flood's queue drains
-    expected: dict[int, list[int]] = {
-        cfg.control.sync_cob_id: [sync_counter(k) for k in range(cycles)]
-    }
-    own = {"master": {cfg.control.sync_cob_id}}
-    for i, d in enumerate(cfg.drives):
-        assert d.tpdo_motion and d.tpdo_status and d.rpdo_torque
-        expected[d.tpdo_motion.cob_id] = list(range(cycles))
-        expected[d.tpdo_status.cob_id] = list(range(0, cycles, d.tpdo_status.transmission_type))
-        expected[d.rpdo_torque.cob_id] = list(range(cycles))
-        own["master"].add(d.rpdo_torque.cob_id)
-        own[f"drive{i + 1}"] = {d.tpdo_motion.cob_id, d.tpdo_status.cob_id}
-    bad = []
-    flood_got = []
-    for name, peer in peers.items():
-        for cob, seqs in expected.items():
-            if cob not in own.get(name, set()) and peer.seen.get(cob) != seqs:
-                bad.append(f"{name}: 0x{cob:03X}")
-        flood_got.append(len(peer.seen.get(FLOOD_ID, [])))
-    for p in (*peers.values(), flooder):
-        p.close()
-    control_frames = sum(len(v) for v in expected.values())
-    results.put(
-        (bad, flood_sent[0], min(flood_got), max(flood_got), control_frames, flooder.address)
-    )
-
-
 @dataclass
 class LoadResult:
     label: str
-    cycles: int
-    control_frames: int  # per receiving client
-    bad: list[str]  # clients/ids with a lost or reordered control frame
-    flood_sent: int
-    flood_received: int  # by every client (min)
+    outcome: LoadOutcome
+    faults: list[str]  # observer/id with a lost, duplicated or reordered control frame
     stats: BusStats
-    flood_name: str
 
     def control_wait_us(self) -> float:
         return max((w for cob, w in self.stats.max_wait_us_by_id if cob != FLOOD_ID), default=0.0)
 
+    @property
+    def flood_received(self) -> int:
+        """Flood frames every observer received (the smallest count)."""
+        return min(self.outcome.flood_received(), default=0)
 
-def run_load(label: str, cycles: int, flood_hz: float) -> LoadResult:
-    """8 clients with the 1 kHz control pattern (+ a flood) through an arbitrated bus."""
-    ctx = mp.get_context("spawn")
+    @property
+    def flood_sent(self) -> int:
+        return self.outcome.flood_sent
+
+    @property
+    def bad(self) -> list[str]:
+        """Same as faults (the name tools/cmd_bench.py reads)."""
+        return self.faults
+
+
+def run_load(label: str, cycles: int, flood_hz: float, arbitration: bool = True) -> LoadResult:
+    """The 1 kHz control pattern on 8 clients (+ a flood) through the bus server."""
     cfg = SeekerConfig()
-    with BusServer(port=0, arbitration=ArbitrationSettings.from_config(cfg)) as srv:
-        results = ctx.Queue()
-        proc = ctx.Process(target=_load_clients, args=(srv.port, cycles, flood_hz, results))
-        proc.start()
-        srv.stats()
-        bad, sent, got_min, _got_max, control_frames, flood_name = results.get(timeout=300)
+    settings = ArbitrationSettings.from_config(cfg) if arbitration else None
+    with BusServer(port=0, arbitration=settings) as srv:
+        out = run_load_pattern(srv.port, cfg, cycles, flood_hz)
         stats = srv.stats()
-        proc.join(30)
-    return LoadResult(label, cycles, control_frames, bad, sent, got_min, stats, flood_name)
+    return LoadResult(label, out, out.control_faults(cfg), stats)
 
 
 def load_markdown(rows: list[LoadResult]) -> str:
     lines = [
-        "| run | cycles | control frames per client | control lost/reordered | flood sent "
-        "| flood delivered | throttled (by whom) | queued | longest control wait µs "
-        "| longest wait µs by id |",
-        "|---|---:|---:|---:|---:|---:|---|---:|---:|---|",
+        "| run | cycles | control ids lost/reordered | flood sent | flood delivered "
+        "| throttled (whose) | frames queued | longest control wait µs "
+        "| sender lateness max / p99 µs | longest wait µs by id |",
+        "|---|---:|---:|---:|---:|---|---:|---:|---:|---|",
     ]
     for r in rows:
-        st = r.stats
+        st, out = r.stats, r.outcome
         whom = ", ".join(
-            ("flood" if n == r.flood_name else n) + f" {c}" for n, c in st.throttled_by_client
+            ("flood" if n == out.flood_address else n) + f" {c}" for n, c in st.throttled_by_client
         )
         by_id = ", ".join(f"{cob:03X} {w:.0f}" for cob, w in st.max_wait_us_by_id)
         lines.append(
-            f"| {r.label} | {r.cycles} | {r.control_frames} | {len(r.bad)} | {r.flood_sent} "
+            f"| {r.label} | {out.cycles} | {len(r.faults)} | {out.flood_sent} "
             f"| {r.flood_received} | {st.throttled_total} ({whom or '-'}) | {st.queued_total} "
-            f"| {r.control_wait_us():.0f} | {by_id or '-'} |"
+            f"| {r.control_wait_us():.0f} | {out.late_max_s * 1e6:.0f} / "
+            f"{out.late_p99_s * 1e6:.0f} | {by_id or '-'} |"
         )
     return "\n".join(lines)
 
@@ -448,12 +369,14 @@ def main() -> int:
         run_load("control alone (57 % load)", load_cycles, 0.0),
         run_load("control + flood at the bitrate", load_cycles, flood_hz),
         run_load("control + flood at 2x the bitrate", load_cycles, 2 * flood_hz),
+        run_load("same, arbitration off (unlimited bus)", load_cycles, 2 * flood_hz, False),
     ]
     for lr in loads:
         print(
-            f"load {lr.label}: bad {lr.bad} flood {lr.flood_received}/{lr.flood_sent} "
-            f"throttled {lr.stats.throttled_total} queued {lr.stats.queued_total} "
-            f"control wait {lr.control_wait_us():.0f} µs",
+            f"load {lr.label}: control faults {lr.faults} flood "
+            f"{lr.flood_received}/{lr.outcome.flood_sent} throttled {lr.stats.throttled_total} "
+            f"queued {lr.stats.queued_total} control wait {lr.control_wait_us():.0f} µs "
+            f"(senders late max {lr.outcome.late_max_s * 1e6:.0f} µs)",
             flush=True,
         )
     cost_us, server_rate = run_server_cost(200_000 // k)

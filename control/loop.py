@@ -264,7 +264,11 @@ class ControlLoop:
         self._fb_seen = [False, False]
         #: motion TPDOs received per drive (matched to SYNCs by count)
         self._n_rx = [0, 0]
+        #: the SYNC (count) each drive's current feedback sample answers
+        self._sample_sync = [0, 0]
         self._edge_sync = 0
+        #: the drive whose motion TPDO has the lower COB-ID answers each SYNC first
+        self._first = 0 if self._motion[0].cob_id < self._motion[1].cob_id else 1
         #: the previous cycle heard no drive at all (a lost SYNC or a stalled bus)
         self._quiet_prev = False
         self.compute_ns = np.zeros(self.max_cycles, dtype=np.int64)
@@ -311,6 +315,7 @@ class ControlLoop:
             self.dq_rad_s[idx] = drive.direction * vals[self._vel_i[idx]] / drive.counts_per_rad
             got[idx] = True
             self._n_rx[idx] += 1
+            self._sample_sync[idx] = self._n_rx[idx]
             self._fb_seen[idx] = True
             self.safety.feedback(idx, cycle)
         elif kind == _K_STATUS:
@@ -373,9 +378,10 @@ class ControlLoop:
         a silent drive), but only control.lockstep_partial_timeout_ms for the second drive
         once the first is.
 
-        Lost frames are resynchronised, using the bus's global order: a drive's frame that
-        arrives after the other drive's answer to this SYNC answers this SYNC too (a late
-        answer to an earlier SYNC would have come first); when the previous cycle heard
+        Lost frames are resynchronised, using the bus's global order (both drives answer a
+        SYNC in COB-ID order): once the later drive's answer to this SYNC is in, the earlier
+        drive's is lost if it has not come; a drive's frame that arrives after the other
+        drive's answer to this SYNC answers this SYNC too; when the previous cycle heard
         nothing (a lost SYNC) and both drives are behind by the same count, their frames
         answer this SYNC; at a timeout a drive that delivered something is resynchronised."""
         got = [False, False]
@@ -412,10 +418,18 @@ class ControlLoop:
                 continue
             before0, before1 = n_rx[0], n_rx[1]
             self._handle(msg, cycle, ts_ns, time.monotonic_ns(), got)
-            if n_rx[0] > before0 and n_rx[0] < target and got[1] and n_rx[1] >= target:
-                n_rx[0] = target
-            if n_rx[1] > before1 and n_rx[1] < target and got[0] and n_rx[0] >= target:
-                n_rx[1] = target
+            lo, hi = self._first, 1 - self._first
+            if n_rx[hi] > (before1 if hi else before0) and n_rx[hi] >= target:
+                # the later-sent answer of this SYNC is in: the earlier one was lost if it
+                # has not come (CAN arbitration and the bus order send the lower COB-ID first)
+                n_rx[lo] = max(n_rx[lo], target)
+            if (
+                n_rx[hi] > (before1 if hi else before0)
+                and n_rx[hi] < target
+                and got[lo]
+                and n_rx[lo] >= target
+            ):
+                n_rx[hi] = target  # after the other drive's answer to this SYNC
             if self._quiet_prev and got[0] and got[1] and n_rx[0] < target and n_rx[0] == n_rx[1]:
                 n_rx[0] = n_rx[1] = target
         for i in range(2):
@@ -492,6 +506,7 @@ class ControlLoop:
         braking = False
         brake_end = 0
         start_cycle = -1
+        false_detection = False
         max_age = self.safety.limits.watchdog_cycles
         cycle = 0
         deadline = t0_ns
@@ -545,9 +560,9 @@ class ControlLoop:
             q = self.q_rad
             dq = self.dq_rad_s
             # a drive whose TPDO of this SYNC is missing is extrapolated from its older sample
-            n_rx = self._n_rx
-            h0 = lead_s + min(max(cycle + 1 - n_rx[0], 0), max_age) * period_s
-            h1 = lead_s + min(max(cycle + 1 - n_rx[1], 0), max_age) * period_s
+            smp = self._sample_sync
+            h0 = lead_s + min(max(cycle + 1 - smp[0], 0), max_age) * period_s
+            h1 = lead_s + min(max(cycle + 1 - smp[1], 0), max_age) * period_s
             qp[0] = q[0] + dq[0] * h0 + 0.5 * ddq_prev[0] * h0 * h0
             qp[1] = q[1] + dq[1] * h1 + 0.5 * ddq_prev[1] * h1 * h1
             dqp[0] = dq[0] + ddq_prev[0] * h0
@@ -583,7 +598,7 @@ class ControlLoop:
                     # frames carried the edge and then by the sensor's own lag
                     xm, ym = self.robot.tool_position(q)
                     s_meas = ref.path_coordinate(xm, ym)
-                    age_s = max(self._n_rx[0] - self._edge_sync, 0) * period_s
+                    age_s = max(self._sample_sync[0] - self._edge_sync, 0) * period_s
                     s_edge = s_meas - float(ref.sva[1]) * (age_s + self._edge_lag_s)
                     if ref.detect(s_edge):
                         detect_cycle = cycle
@@ -595,7 +610,9 @@ class ControlLoop:
             slot = cycle % (n_win + 1)
             ring[slot, 0] = ct.x_m[0]
             ring[slot, 1] = ct.x_m[1]
-            holding = phase is Phase.HOLD and (ref.search_finished or self.sensor_on or braking)
+            # HOLD after the search, after a brake, over the coin, or after a return that
+            # found nothing (a false detection: at rest over the estimate, sensor off)
+            holding = phase is Phase.HOLD
             settle_run = settle_run + 1 if holding else 0
             settled = False
             if settle_run > n_win:
@@ -617,7 +634,11 @@ class ControlLoop:
                 settle_run = 0
                 sink.event(ts_ns, LogLevel.WARNING, f"controlled stop: {safety.reason.value}")
             elif settled:
-                reason = StopReason.NOT_FOUND if ref.search_finished else StopReason.COMPLETED_FOUND
+                if self.sensor_on and not ref.search_finished:
+                    reason = StopReason.COMPLETED_FOUND
+                else:
+                    reason = StopReason.NOT_FOUND
+                    false_detection = ref.returned
             # 5. torques (zero once stopping; dry run never commands torque)
             if reason is not None or self.dry_run:
                 t0 = t1 = 0.0
@@ -650,7 +671,7 @@ class ControlLoop:
             reason = StopReason.TIMEOUT
             safety.trip(reason, cycle, -1, float(cycle))
         if safety.reason is None:
-            safety.trip(reason, cycle)
+            safety.trip(reason, cycle, -1, 1.0 if false_detection else 0.0)
             safety.cycle_at_stop = (
                 settle_start - max(start_cycle, 0) if settle_start >= 0 else cycle
             )

@@ -16,11 +16,14 @@ writes into preallocated arrays and never raises.
 
 from __future__ import annotations
 
+import math
 from enum import Enum
 from typing import Protocol
 
 import numpy as np
 
+from planner.localize import CoinLocator
+from planner.path_returns import PathReturn, ReturnKind, StraightStreamer
 from planner.paths import Path
 from planner.profiles import Profile
 
@@ -54,6 +57,11 @@ class ReferenceStreamer:
             control period.
         period_s: control period [s].
         detect_offset_m: coin estimate = detection point + this offset along the path [m].
+        straight: the planner's StraightStreamer (two-axis return in task space), or None.
+        locator: a 2-D coin estimator (a target anywhere in an area, e.g. under a raster):
+            the return then goes straight to its estimate (needs ``straight``).
+        chooser: for a target on a curved path: the straight return runs when
+            :meth:`PathReturn.choose` predicts it faster than the along-path one.
 
     After every :meth:`step`: ``x_m``, ``v_mps``, ``a_mps2`` (task space, arrays of 2) and
     ``sva`` (path coordinate s [m], ṡ [m/s], s̈ [m/s²]).
@@ -66,6 +74,9 @@ class ReferenceStreamer:
         returner: ReturnStream,
         period_s: float,
         detect_offset_m: float,
+        straight: StraightStreamer | None = None,
+        locator: CoinLocator | None = None,
+        chooser: PathReturn | None = None,
     ) -> None:
         self.profile = profile
         self.path = path
@@ -87,6 +98,14 @@ class ReferenceStreamer:
         self.returned = False
         self.search_finished = False
         self._t_s = 0.0
+        self.straight = straight
+        self.locator = locator if straight is not None else None
+        self.chooser = chooser if straight is not None else None
+        #: the coin estimate in the plane [m] (set by detect())
+        self.coin_estimate_xy_m = np.full(2, np.nan)
+        #: True while (and after) the return runs straight in task space
+        self.straight_active = False
+        self._goal = np.zeros(2)
 
     @property
     def t_s(self) -> float:
@@ -108,6 +127,15 @@ class ReferenceStreamer:
             if t_s >= self._search_end_s:
                 self.search_finished = True
                 self.phase = Phase.HOLD
+        elif self.straight_active:
+            if self.phase is not Phase.HOLD and self.straight is not None:
+                if self.straight.step(self.x_m, self.v_mps, self.a_mps2):
+                    self.returned = self.phase is Phase.RETURN
+                    self.phase = Phase.HOLD
+            else:
+                self.v_mps[:] = 0.0
+                self.a_mps2[:] = 0.0
+            return self.phase
         elif self.phase is Phase.RETURN or self.phase is Phase.BRAKE:
             if self.returner.step(sva):
                 self.returned = self.phase is Phase.RETURN
@@ -130,14 +158,54 @@ class ReferenceStreamer:
         target = s_detect_m + self.detect_offset_m
         self.coin_estimate_m = target
         self.handover_sva = (float(sva[0]), float(sva[1]), float(sva[2]))
-        self.returner.start(float(sva[0]), float(sva[1]), float(sva[2]), target)
+        goal = self._goal
+        if self.locator is not None:
+            self.locator.estimate(s_detect_m, goal)
+            self._start_straight(goal)
+        elif (
+            self.chooser is not None
+            and self.chooser.choose(float(sva[0]), float(sva[1]), float(sva[2]), target)[0]
+            is ReturnKind.STRAIGHT
+        ):
+            self.path.eval(target, goal, self._t, self._k)
+            self._start_straight(goal)
+        else:
+            self.path.eval(target, self.coin_estimate_xy_m, self._t, self._k)
+            self.returner.start(float(sva[0]), float(sva[1]), float(sva[2]), target)
         self.phase = Phase.RETURN
         return True
+
+    def _start_straight(self, goal_m: np.ndarray) -> None:
+        """Hand over to the two-axis return from the current task-space reference state."""
+        assert self.straight is not None
+        self.coin_estimate_xy_m[:] = goal_m
+        self.straight.start(
+            (float(self.x_m[0]), float(self.x_m[1])),
+            (float(self.v_mps[0]), float(self.v_mps[1])),
+            (float(self.a_mps2[0]), float(self.a_mps2[1])),
+            (float(goal_m[0]), float(goal_m[1])),
+        )
+        self.straight_active = True
 
     def brake(self, accel_mps2: float, jerk_mps3: float) -> None:
         """Controlled stop: from the current reference state to rest at the nearest point the
         bounds allow (v²/2A plus the jerk ramp ahead), jerk-limited. Outside the cycle's
         normal path; called once when a stop is requested."""
+        if self.straight_active and self.straight is not None:
+            vx, vy = float(self.v_mps[0]), float(self.v_mps[1])
+            speed = math.hypot(vx, vy)
+            lead = speed / (2.0 * accel_mps2) + accel_mps2 / jerk_mps3  # ahead / speed
+            self._goal[0] = float(self.x_m[0]) + vx * lead
+            self._goal[1] = float(self.x_m[1]) + vy * lead
+            self.straight.start(
+                (float(self.x_m[0]), float(self.x_m[1])),
+                (vx, vy),
+                (float(self.a_mps2[0]), float(self.a_mps2[1])),
+                (float(self._goal[0]), float(self._goal[1])),
+            )
+            self.search_finished = False
+            self.phase = Phase.BRAKE
+            return
         s, v, a = float(self.sva[0]), float(self.sva[1]), float(self.sva[2])
         ahead = v * abs(v) / (2.0 * accel_mps2) + v * accel_mps2 / jerk_mps3
         self.returner.start(s, v, a, s + ahead)

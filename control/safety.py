@@ -252,5 +252,10 @@ class SafetyMonitor:
         if r is StopReason.INTERRUPTED:
             return f"interrupted by the operator at t = {t_s:.3f} s"
         if r is StopReason.NOT_FOUND:
+            if d and d[0]:
+                return (
+                    f"not found: the detection was false (at rest over the estimate with the "
+                    f"sensor off) at t = {t_s:.3f} s"
+                )
             return f"not found: reached the end of the path at t = {t_s:.3f} s without a detection"
         return f"completed: at rest over the coin at t = {t_s:.3f} s"

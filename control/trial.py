@@ -31,24 +31,41 @@ from drivers.errors import ConfigError, TrialError
 from drivers.robot import Robot
 from planner.cost import total_time_s
 from planner.errors import PlanningError
-from planner.paths import LinePath, Path
-from planner.policies import parse_policy, plan
+from planner.localize import CoinLocator
+from planner.path_returns import PathReturn, StraightReturn, StraightStreamer
+from planner.paths import LinePath, Path, fillet_polyline, raster
+from planner.policies import Policy, parse_policy, plan
 from planner.profiles import Profile
 from planner.returns import ReturnStreamer, RuckigReturn
 from planner.runout import runout_m
+from planner.solve import Solver, solve
 
 #: detection instants sampled by the runout check
 RUNOUT_SAMPLES = 101
+#: the trial policy that runs the planner's optimum for the finite sensing radius and the
+#: Ruckig return (issue 7 item 5) instead of the paper's closed form
+RADIUS_OPTIMAL = "radius-optimal"
 
 
-def path_from_config(p: PathConfig) -> Path:
-    """The planner path of the configuration (kind "line": path.start_m → path.end_m)."""
-    if p.kind != "line":
-        raise ConfigError("path.kind", p.kind, "line (the trial runs on straight-line paths)")
+def path_from_config(p: PathConfig, sensing_radius_m: float = 0.015) -> Path:
+    """The planner path of the configuration.
+
+    kind "line": path.start_m → path.end_m; "raster": passes over path.raster_origin_m +
+    raster_size_m, extended path.raster_lead_in_m below it, spacing path.raster_spacing_m
+    (0: from sensing_radius_m [m]); "polyline": path.polyline_m with path.fillet_radius_m.
+    """
     try:
-        return LinePath(p.start_m, p.end_m)
+        if p.kind == "line":
+            return LinePath(p.start_m, p.end_m)
+        if p.kind == "raster":
+            (x0, y0), (w, h) = p.raster_origin_m, p.raster_size_m
+            lead = p.raster_lead_in_m
+            return raster((x0, y0 - lead), (w, h + lead), sensing_radius_m, p.raster_spacing_m)
+        if p.kind == "polyline":
+            return fillet_polyline(p.polyline_m, p.fillet_radius_m)
     except PlanningError as exc:
-        raise ConfigError("path.start_m/end_m", (p.start_m, p.end_m), str(exc)) from None
+        raise ConfigError(f"path ({p.kind})", p.kind, str(exc)) from None
+    raise ConfigError("path.kind", p.kind, "line, raster or polyline")
 
 
 def return_limits(cfg: SeekerConfig) -> RuckigReturn:
@@ -79,6 +96,26 @@ class TrialPlan:
     runout_m: float
     envelope: EnvelopeReport
     start_q_rad: tuple[float, float]
+    #: area search (control.area_trial): the 2-D coin estimator and the straight return
+    locator: CoinLocator | None = None
+    straight: StraightReturn | None = None
+    #: curved path, coin on the path: along-path or straight return, whichever is faster
+    chooser: PathReturn | None = None
+
+
+def search_profile(cfg: SeekerConfig, policy: str) -> Profile:
+    """The search profile a line trial of ``policy`` runs: the paper's closed form, or for
+    :data:`RADIUS_OPTIMAL` the optimizer's profile for the Ruckig return limits and the sensing
+    offset (cfg.control.detect_offset_m). PlanningError for an unknown policy."""
+    L = cfg.path.search_length_m
+    A = cfg.path.accel_mps2
+    if policy == RADIUS_OPTIMAL:
+        radius = cfg.control.detect_offset_m
+        ret = return_limits(cfg)
+        return solve(
+            Policy.OPTIMAL, L, A, return_model=ret, sensor_radius_m=radius, solver=Solver.NUMERIC
+        )[0]
+    return plan(parse_policy(policy), L, A)
 
 
 def prepare_trial(cfg: SeekerConfig, robot: Robot, policy: str, coin_s_m: float) -> TrialPlan:
@@ -88,20 +125,26 @@ def prepare_trial(cfg: SeekerConfig, robot: Robot, policy: str, coin_s_m: float)
     """
     L = cfg.path.search_length_m
     A = cfg.path.accel_mps2
+    radius_optimal = policy == RADIUS_OPTIMAL
     try:
-        pol = parse_policy(policy)
+        pol = parse_policy("optimal" if radius_optimal else policy)
     except PlanningError as exc:
-        raise TrialError(str(exc)) from None
+        raise TrialError(f"{exc} (or {RADIUS_OPTIMAL})") from None
     if not (math.isfinite(coin_s_m) and 0.0 <= coin_s_m <= L):
         raise TrialError(
             f"coin at s = {coin_s_m!r} m is outside the search interval [0, {L:g}] m "
             "(path.search_length_m): pass --coin between 0 and the search length"
         )
-    path = path_from_config(cfg.path)
+    if cfg.path.kind != "line":
+        raise TrialError(
+            f"path.kind {cfg.path.kind!r}: a coin at a path coordinate needs the line; place the "
+            "coin at a point instead (seeker trial --path raster --coin-xy X,Y)"
+        )
+    path = path_from_config(cfg.path, cfg.sensor.sensing_radius_m)
     try:
-        profile = plan(pol, L, A)
         ret = return_limits(cfg)
         radius = cfg.control.detect_offset_m
+        profile = search_profile(cfg, policy)
         runout = runout_m(profile, ret, radius, samples=RUNOUT_SAMPLES)
         predicted = total_time_s(profile, coin_s_m, ret, radius)
     except PlanningError as exc:
@@ -141,7 +184,7 @@ def prepare_trial(cfg: SeekerConfig, robot: Robot, policy: str, coin_s_m: float)
     cx, cy = sample(coin_s_m)[:2]
     detect_at = max(coin_s_m - radius, 0.0)
     return TrialPlan(
-        policy=pol.value,
+        policy=RADIUS_OPTIMAL if radius_optimal else pol.value,
         coin_s_m=float(coin_s_m),
         coin_xy_m=(cx, cy),
         profile=profile,
@@ -183,6 +226,9 @@ def build_loop(
         ReturnStreamer(tp.returns, period_s),
         period_s,
         cfg.control.detect_offset_m,
+        straight=StraightStreamer(tp.straight, period_s) if tp.straight is not None else None,
+        locator=tp.locator,
+        chooser=tp.chooser,
     )
     ct = ComputedTorque(
         robot.model,

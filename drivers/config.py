@@ -189,6 +189,9 @@ class PathConfig:
     raster_origin_m: tuple[float, float] = (-0.25, 0.35)
     raster_size_m: tuple[float, float] = (0.5, 0.2)
     raster_spacing_m: float = 0.0
+    #: passes start this far below raster_origin_m [m], so that the first pass over the
+    #: rectangle has a predecessor and the first edge locates the coin (planner.localize)
+    raster_lead_in_m: float = 0.0
     fillet_radius_m: float = 0.03
     normal_accel_mps2: float = 2.0
     # Polyline ("polyline"): corner points (x, y) [m], rounded by fillet_radius_m.

@@ -5,7 +5,9 @@ Every frame costs its worst-case bit time (``drivers.budget.WORST_BITS`` / bitra
 end of the last accepted frame). A frame offered while the accepted-but-untransmitted
 backlog is at most ``window_s`` goes out at once (:attr:`Offer.NOW`): below saturation the
 model adds no latency, whatever the burst pattern within one window (the 1 kHz control
-traffic, ~57 % worst-case load, comes as one burst of up to ~570 µs per period). Beyond it
+traffic, ~57 % worst-case load, comes as one burst of up to ~665 µs of bus time per period;
+the default window of ten periods also lets a sender that fell a few cycles behind catch up
+unqueued). Beyond it
 the bus is saturated: frames wait in their sender's transmit queue (first in, first out, as
 a SocketCAN node sends its own frames in order) and :meth:`Arbiter.pop_ready` releases, one
 frame time apart, the head of queue with the lowest CAN identifier (an 11-bit id before a
@@ -15,11 +17,16 @@ counted per sender): a flood fills its own queue and loses its own frames, while
 frame of a sender with lower ids waits for at most one frame in transmission plus the
 heads of lower id.
 
-The bus clock runs with the wall clock and, at each SYNC (``sync_cob_id`` with 0 or 1 data
-bytes), jumps to at least the previous SYNC's bus time plus ``sync_period_s``, whichever is
-ahead (the simulated drives keep time the same way). A lockstep controller that sends SYNC
-faster than real time therefore gets one period of bus time per cycle and is not throttled,
-while a flood in wall-clock time is.
+The bus clock runs with the wall clock, and SYNCs (``sync_cob_id`` with 0 or 1 data bytes)
+may pull it ahead: a SYNC clock advances one ``sync_period_s`` per SYNC and the bus clock is
+the later of the two (the simulated drives keep time the same way). A lockstep controller
+that sends SYNC faster than real time therefore gets one period of bus time per cycle and is
+not throttled, while a flood in wall-clock time is. The SYNC clock may fall behind the bus
+clock by up to ``sync_catch_up_s`` (then it is pulled up to that lag): a realtime master
+that was late and sends its overdue SYNCs back to back catches up on the schedule without
+being granted the same bus time twice.
+
+Waits (the statistics) are wall-clock seconds from a frame's offer to its release.
 
 All times are seconds (floats of ``time.monotonic``); the arbiter itself never reads a
 clock, so it is deterministic under test.
@@ -37,7 +44,6 @@ from typing import Generic, Protocol, TypeVar
 from drivers.budget import WORST_BITS
 from drivers.config import SeekerConfig
 from drivers.errors import BusError
-
 
 #: rounding tolerance of the bus clock comparisons: a frame whose release time wait_s()
 #: reported is released then, not spun on for a float's last bit [s]
@@ -84,12 +90,14 @@ class ArbitrationSettings:
     """How the arbiter behaves. window_s [s]: backlog of accepted frames tolerated before
     frames wait (the largest burst that passes without added latency); max_pending: frames
     one sender's transmit queue holds; sync_period_s [s]: bus time one SYNC stands for
-    (0 = the bus clock follows the wall clock only)."""
+    (0 = the bus clock follows the wall clock only); sync_catch_up_s [s]: how far the SYNC
+    clock may lag (late SYNCs sent back to back within it add no bus time)."""
 
-    window_s: float = 0.001
+    window_s: float = 0.01
     max_pending: int = 256
     sync_cob_id: int = 0x80
     sync_period_s: float = 0.001
+    sync_catch_up_s: float = 0.02
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.window_s <= 1.0:
@@ -98,22 +106,26 @@ class ArbitrationSettings:
             raise BusError(f"max_pending {self.max_pending} must be at least 1 frame per sender")
         if not 0.0 <= self.sync_period_s <= 1.0:
             raise BusError(f"sync_period_s {self.sync_period_s} must be within 0..1 s (0 = off)")
+        if not 0.0 <= self.sync_catch_up_s <= 10.0:
+            raise BusError(f"sync_catch_up_s {self.sync_catch_up_s} must be within 0..10 s")
 
     @classmethod
     def from_config(cls, cfg: SeekerConfig, max_pending: int = 256) -> ArbitrationSettings:
-        """The configuration's SYNC COB-ID and period, and a window of one period."""
+        """The configuration's SYNC COB-ID and period, a window of 10 periods and a SYNC
+        catch-up of 20 periods."""
         period_s = cfg.control.period_ns / 1e9
         return cls(
-            window_s=period_s,
+            window_s=10 * period_s,
             max_pending=max_pending,
             sync_cob_id=cfg.control.sync_cob_id,
             sync_period_s=period_s,
+            sync_catch_up_s=20 * period_s,
         )
 
 
 @dataclass(frozen=True)
 class ArbiterStats:
-    """Counters since the arbiter was made. Waits are bus-clock seconds."""
+    """Counters since the arbiter was made. Waits are wall-clock seconds from offer to release."""
 
     immediate_total: int  # frames that went out at once
     queued_total: int  # frames that waited in a transmit queue (released or still waiting)
@@ -138,15 +150,16 @@ class Arbiter(Generic[F]):
         self.max_pending = st.max_pending
         self.sync_cob_id = st.sync_cob_id
         self.sync_period_s = st.sync_period_s
+        self.sync_catch_up_s = st.sync_catch_up_s
         #: worst-case seconds per frame by (extended, data bytes)
         self._frame_s = tuple(tuple(b / bitrate for b in row) for row in WORST_BITS)
         self._clock_s = 0.0  # bus clock
         self._wall_s: float | None = None  # wall time of the last advance
-        self._last_sync_s: float | None = None  # bus time of the last SYNC
+        self._sync_clock_s: float | None = None  # the SYNC clock (None before the first)
         self._free_s = 0.0  # bus time at which the accepted frames have been transmitted
         #: one entry per sender with waiting frames: (rank of its head, arrival order, sender)
         self._heads: list[tuple[int, int, Hashable]] = []
-        #: each sender's transmit queue: (bus time queued, frame), oldest first
+        #: each sender's transmit queue: (wall time queued, frame), oldest first
         self._queues: dict[Hashable, collections.deque[tuple[float, F]]] = {}
         self._seq = 0
         self._pending = 0
@@ -155,7 +168,7 @@ class Arbiter(Generic[F]):
         self._queued = 0
         self._dropped = 0
         self._max_wait_s = 0.0
-        #: longest wait by arbitration rank: (arbitration id, bus-clock seconds)
+        #: longest wait by arbitration rank: (arbitration id, wall-clock seconds)
         self._max_wait_by_rank: dict[int, tuple[int, float]] = {}
 
     # ------------------------------------------------------------------ clock
@@ -176,10 +189,14 @@ class Arbiter(Generic[F]):
     def _note_sync(self) -> None:
         if self.sync_period_s <= 0.0:
             return
-        last = self._last_sync_s
-        if last is not None and self._clock_s < last + self.sync_period_s:
-            self._clock_s = last + self.sync_period_s
-        self._last_sync_s = self._clock_s
+        clock = self._clock_s
+        sync = self._sync_clock_s
+        sync = (
+            clock if sync is None else max(sync + self.sync_period_s, clock - self.sync_catch_up_s)
+        )
+        self._sync_clock_s = sync
+        if sync > clock:
+            self._clock_s = sync
 
     # ------------------------------------------------------------------ frames
 
@@ -209,7 +226,7 @@ class Arbiter(Generic[F]):
             return Offer.DROPPED
         if not queue:
             self._push_head(origin, frame)
-        queue.append((clock, frame))
+        queue.append((now_s, frame))
         self._pending += 1
         self._queued += 1
         return Offer.QUEUED
@@ -238,7 +255,7 @@ class Arbiter(Generic[F]):
         self._free_s = (
             max(self._free_s, clock) + self._frame_s[frame.is_extended_id][len(frame.data)]
         )
-        wait = clock - queued_s
+        wait = now_s - queued_s
         if wait > self._max_wait_s:
             self._max_wait_s = wait
         best = self._max_wait_by_rank.get(rank)

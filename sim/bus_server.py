@@ -99,7 +99,7 @@ class BusStats:
     queued_total: int = 0  # frames that waited for arbitration
     throttled_total: int = 0  # frames lost to a full transmit queue (saturated bus)
     pending_frames: int = 0  # frames waiting for arbitration now
-    max_wait_us: float = 0.0  # longest arbitration wait of a released frame [µs, bus clock]
+    max_wait_us: float = 0.0  # longest arbitration wait of a released frame [µs, wall clock]
     #: (sender, frames lost to its full transmit queue), most first; TCP clients are
     #: "host:port", local ports their name
     throttled_by_client: tuple[tuple[str, int], ...] = ()

@@ -5,6 +5,11 @@ minimal socketcand client (no python-can) whose reader thread records every fram
 (CAN id, sequence number); :func:`control_elements` gives the ``< send >`` elements each
 control sender (the master and both drives) emits in cycle k of the configured cyclic
 traffic, the cycle number in the data so that a receiver can check order and loss.
+
+:func:`run_senders` and :func:`run_observers` are process entry points (multiprocessing):
+the senders (master and drives at 1 kHz, optionally a flood) in one process, the observers
+that check what arrived in another, so that neither the Python clients' GIL nor their
+parsing starves the bus server or the 1 kHz pacing.
 """
 
 from __future__ import annotations
@@ -12,7 +17,11 @@ from __future__ import annotations
 import re
 import socket
 import struct
+import sys
 import threading
+import time
+from dataclasses import dataclass
+from typing import Any
 
 from drivers.config import SeekerConfig
 
@@ -75,7 +84,9 @@ class RawPeer:
     received frame in :attr:`seen` ({CAN id: [sequence numbers]}); raw=False opens the bus
     only (it may send, receives nothing, so it never has to read)."""
 
-    def __init__(self, port: int, name: str, *, raw: bool = True, channel: str = "vcan0") -> None:
+    def __init__(
+        self, port: int, name: str, *, raw: bool = True, record: bool = True, channel: str = "vcan0"
+    ) -> None:
         self.name = name
         self.sock = socket.create_connection(("127.0.0.1", port))
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -90,6 +101,9 @@ class RawPeer:
         #: the name the bus server gives this client in its statistics
         self.address = f"{host}:{peer_port}"
         self.seen: dict[int, list[int]] = {}
+        self._record = record
+        #: monotonic time of the last bytes received
+        self.last_rx_s = time.monotonic()
         self._stop = False
         self._reader: threading.Thread | None = None
         if raw:
@@ -114,6 +128,9 @@ class RawPeer:
                 return
             if not chunk:
                 return
+            self.last_rx_s = time.monotonic()
+            if not self._record:
+                continue  # a sender that only has to keep its socket drained
             buf += chunk
             cut = buf.rfind(b">") + 1
             for ident, data in _FRAME.findall(buf[:cut]):
@@ -130,3 +147,183 @@ class RawPeer:
         if self._reader is not None:
             self._reader.join(5)
         self.sock.close()
+
+
+#: GIL switch interval of the load processes [s] (CPython's 5 ms would let one busy thread
+#: hold the 1 kHz sender back for several periods)
+_SWITCH_S = 0.0002
+#: the flood's CAN id: below every control frame in priority
+FLOOD_ID = 0x7F0
+#: the clients of the load pattern besides the three control senders
+OBSERVERS = ("sensor", "logger", "dump", "probe", "monitor")
+SENDERS = ("master", "drive1", "drive2")
+
+
+def expected_control(cfg: SeekerConfig, cycles: int) -> dict[str, dict[int, list[int]]]:
+    """By sender: {CAN id: sequence numbers} that :func:`control_elements` emits in
+    ``cycles`` cycles."""
+    out: dict[str, dict[int, list[int]]] = {
+        "master": {cfg.control.sync_cob_id: [sync_counter(k) for k in range(cycles)]}
+    }
+    for i, d in enumerate(cfg.drives):
+        own: dict[int, list[int]] = {}
+        for pdo in (d.tpdo_motion, d.tpdo_status):
+            assert pdo is not None
+            n = pdo.every_n_syncs
+            if n is not None:
+                own[pdo.cob_id] = list(range(0, cycles, n))
+        out[f"drive{i + 1}"] = own
+        assert d.rpdo_torque is not None
+        out["master"][d.rpdo_torque.cob_id] = list(range(cycles))
+    return out
+
+
+def run_senders(
+    port: int, cfg: SeekerConfig, cycles: int, flood_hz: float, start: Any, results: Any
+) -> None:
+    """Process entry: master and drives send ``cycles`` cycles at the configured period
+    (absolute deadlines; late cycles are caught up, never skipped) while a flood client
+    sends 8-byte frames at ``flood_hz`` (0 = none). Puts ("senders", flood frames sent,
+    the flood client's address, max and p99 lateness of a cycle's send [s]) on ``results``.
+    Waits for ``start`` (an Event) first."""
+    sys.setswitchinterval(_SWITCH_S)
+    period_s = cfg.control.period_ns / 1e9
+    peers = {n: RawPeer(port, n, record=False) for n in SENDERS}
+    flooder = RawPeer(port, "flood", raw=False)
+    start.wait(30)
+    time.sleep(0.1)  # past the server's handshake grace
+    t0 = time.monotonic()
+    sent = [0]
+    running = threading.Event()
+    running.set()
+
+    late_s: list[float] = []
+
+    def control() -> None:
+        for k in range(cycles):
+            due_s = t0 + k * period_s
+            wait = due_s - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+            late_s.append(time.monotonic() - due_s)
+            elements = control_elements(cfg, k)
+            for name in SENDERS:
+                if elements[name]:
+                    peers[name].send(elements[name])
+
+    def flood() -> None:
+        while running.is_set():
+            due = int((time.monotonic() - t0) * flood_hz) - sent[0]
+            if due > 0:
+                base = sent[0]
+                flooder.send(
+                    b"".join(
+                        send_element(FLOOD_ID, _U32.pack(base + i) + bytes(4)) for i in range(due)
+                    )
+                )
+                sent[0] += due
+            time.sleep(period_s)
+
+    sender = threading.Thread(target=control, name="control")
+    flooding = threading.Thread(target=flood, name="flood")
+    sender.start()
+    if flood_hz > 0:
+        flooding.start()
+    sender.join()
+    running.clear()
+    if flood_hz > 0:
+        flooding.join()
+    time.sleep(0.2)
+    address = flooder.address
+    for p in (*peers.values(), flooder):
+        p.close()
+    late_s.sort()
+    late = (late_s[-1], late_s[int(0.99 * (len(late_s) - 1))]) if late_s else (0.0, 0.0)
+    results.put(("senders", sent[0], address, *late))
+
+
+def run_observers(
+    port: int, names: tuple[str, ...], ready: Any, results: Any, idle_s: float = 0.5
+) -> None:
+    """Process entry: raw clients that record every frame; once connected they set
+    ``ready``; after traffic started they stop when nothing arrived for ``idle_s`` and put
+    ("observers", {name: {CAN id: sequence numbers}}) on ``results``."""
+    sys.setswitchinterval(_SWITCH_S)
+    peers = {n: RawPeer(port, n) for n in names}
+    ready.set()
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline:
+        time.sleep(0.05)
+        started = all(p.seen for p in peers.values())
+        idle = min(time.monotonic() - p.last_rx_s for p in peers.values())
+        if started and idle > idle_s:
+            break
+    for p in peers.values():
+        p.close()
+    results.put(("observers", {n: p.seen for n, p in peers.items()}))
+
+
+@dataclass(frozen=True)
+class LoadOutcome:
+    """What :func:`run_load_pattern` saw: the flood's frames sent and its client address,
+    and every observer's received frames {name: {CAN id: sequence numbers}}."""
+
+    cycles: int
+    flood_sent: int
+    flood_address: str
+    seen: dict[str, dict[int, list[int]]]
+    #: how late the senders' cycles went out, max and p99 [s] (their catch-up bursts queue)
+    late_max_s: float = 0.0
+    late_p99_s: float = 0.0
+
+    def control_faults(self, cfg: SeekerConfig) -> list[str]:
+        """One "observer: 0x181" entry per control id an observer did not get complete and
+        in order (empty: nothing lost, duplicated or reordered)."""
+        expected = expected_control(cfg, self.cycles)
+        return [
+            f"{name}: 0x{cob:03X}"
+            for name, seen in self.seen.items()
+            for own in expected.values()
+            for cob, seqs in own.items()
+            if seen.get(cob) != seqs
+        ]
+
+    def flood_received(self) -> list[int]:
+        """Flood frames each observer got (one count per observer)."""
+        return [len(seen.get(FLOOD_ID, [])) for seen in self.seen.values()]
+
+
+def run_load_pattern(
+    port: int,
+    cfg: SeekerConfig,
+    cycles: int,
+    flood_hz: float,
+    observers: tuple[str, ...] = OBSERVERS,
+) -> LoadOutcome:
+    """The 1 kHz control pattern of ``cfg`` (+ a flood at ``flood_hz``) through the bus
+    server on 127.0.0.1:``port``: three senders and the observers in two child processes."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    ready, start = ctx.Event(), ctx.Event()
+    results = ctx.Queue()
+    obs = ctx.Process(target=run_observers, args=(port, observers, ready, results, 1.0))
+    snd = ctx.Process(target=run_senders, args=(port, cfg, cycles, flood_hz, start, results))
+    obs.start()
+    snd.start()
+    try:
+        if not ready.wait(60):
+            raise TimeoutError("the observer clients did not connect within 60 s")
+        start.set()
+        outcome: dict[str, Any] = {}
+        for _ in range(2):
+            item = results.get(timeout=120 + cycles * 0.01)
+            outcome[item[0]] = item[1:]
+    finally:
+        for p in (snd, obs):
+            p.join(30)
+            if p.is_alive():
+                p.kill()
+    flood_sent, address, late_max_s, late_p99_s = outcome["senders"]
+    (seen,) = outcome["observers"]
+    return LoadOutcome(cycles, flood_sent, address, seen, late_max_s, late_p99_s)

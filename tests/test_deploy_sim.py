@@ -2,7 +2,7 @@
 
 The simulator runs in-process (``sim.simulator.run_embedded`` on a free port) with its own
 SeekerConfig (``hw``, what the "hardware" is); probe and bring-up get another one (``cfg``,
-what the configuration file claims), on a local port of the same bus server.
+what the configuration file claims), through python-can's socketcand client to its server.
 """
 
 from __future__ import annotations
@@ -13,11 +13,12 @@ from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
+import can
 import pytest
 
+from drivers.bus import open_bus, socketcand_spec
 from drivers.config import DriveConfig, Identity, PdoConfig, SeekerConfig, SimControlConfig
 from drivers.probe import FindingKind, ProbeReport, Severity, probe
-from sim.local_bus import LocalBus
 from sim.simulator import EmbeddedSimulator, run_embedded
 
 DEFAULT = SeekerConfig()
@@ -27,10 +28,11 @@ NO_SIMCTL = SimControlConfig(node_id=0)
 
 
 @contextmanager
-def simulated(hw: SeekerConfig) -> Iterator[tuple[EmbeddedSimulator, LocalBus]]:
+def simulated(hw: SeekerConfig) -> Iterator[tuple[EmbeddedSimulator, can.BusABC]]:
     """The simulator built from ``hw`` and a bus to it for the probe."""
     with run_embedded(hw, "127.0.0.1", 0) as emb:
-        bus = LocalBus(emb.server.attach_local("probe"))
+        # python-can's socketcand client, as `seeker probe` / `seeker trial` use it
+        bus = open_bus(socketcand_spec("127.0.0.1", emb.port, hw.bus.channel))
         try:
             yield emb, bus
         finally:

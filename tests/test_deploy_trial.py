@@ -12,17 +12,17 @@ from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
+import can
 import pytest
 
 from control.bringup import BringUp
 from control.safety import StopReason
 from control.telemetry import NullSink
-from drivers.bus import socketcand_spec
+from drivers.bus import open_bus, socketcand_spec
 from drivers.cia402 import DriveState
 from drivers.config import Identity, SeekerConfig, load_config
 from drivers.errors import DeviceError, IdentityMismatchError
 from drivers.probe import FindingKind, probe
-from sim.local_bus import LocalBus
 from sim.simulator import EmbeddedSimulator, run_embedded
 from tools.trial_runner import TrialRequest, TrialResult, run_trial
 
@@ -63,9 +63,10 @@ def reconfigured_toml(tmp_path: Path) -> Path:
 
 
 @contextmanager
-def simulated(hw: SeekerConfig) -> Iterator[tuple[EmbeddedSimulator, LocalBus]]:
+def simulated(hw: SeekerConfig) -> Iterator[tuple[EmbeddedSimulator, can.BusABC]]:
     with run_embedded(hw, "127.0.0.1", 0) as emb:
-        bus = LocalBus(emb.server.attach_local("controller"))
+        # python-can's socketcand client, as `seeker probe` / `seeker trial` use it
+        bus = open_bus(socketcand_spec("127.0.0.1", emb.port, hw.bus.channel))
         try:
             yield emb, bus
         finally:

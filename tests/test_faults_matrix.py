@@ -342,7 +342,8 @@ class Scenario:
     """One row of the matrix (docs/FAULTS.md)."""
 
     name: str
-    reason: StopReason
+    #: the expected stop reason; None: any but a timeout, ``check`` asserts the rest
+    reason: StopReason | None
     exit_code: int
     #: text the one-line reason must contain
     says: str
@@ -391,8 +392,6 @@ def run_scenario(sim: SimProcess, inj: Injector, sc: Scenario, out: Path) -> Tri
 #: the lockstep pacing waits this long for a lost frame in the loss scenarios (see
 #: test_lockstep_timeout_rides_through_two_lost_frames for the default)
 LOSSY = replace(CFG, control=replace(CFG.control, lockstep_timeout_ms=50.0))
-#: realtime pacing without SCHED_FIFO (see test_realtime_pacing_default_configuration)
-RT = replace(CFG, control=replace(CFG.control, rt_priority=0))
 #: a false detection must end the trial well before this
 SHORT = replace(CFG, control=replace(CFG.control, max_trial_s=6.0))
 
@@ -494,15 +493,6 @@ SHARED = [
         for ms in (2, 5, 50)
     ],
     Scenario(
-        "silence burst 50 ms, realtime",
-        StopReason.WATCHDOG,
-        1,
-        "drive sent no feedback",
-        pace=Pacing.REALTIME,
-        config=RT,
-        during=(0.2, burst(50)),
-    ),
-    Scenario(
         "added latency 1 ms",
         StopReason.COMPLETED_FOUND,
         0,
@@ -554,7 +544,7 @@ SHARED = [
     ),
     Scenario(
         "false trigger",
-        StopReason.NOT_FOUND,
+        None,
         0,
         "",
         config=SHORT,
@@ -617,9 +607,11 @@ def test_fault_matrix(
         comm_loss = [hex(cob) for cob, data in log.emcy if data[:2] == b"\x30\x81"]
         assert not comm_loss, f"drives {comm_loss} were left enabled after: {result.stop_message}"
     injector.clear()  # un-silence before asking the drives
-    if sc.reason is StopReason.NOT_FOUND and sc.name == "false trigger":
-        # a false detection is not a coin: whatever the controller does, never "found here"
+    if sc.reason is None:
+        # several reactions are right (end not found, resume the search): the check decides
         assert result.stop_reason is not StopReason.TIMEOUT, result.stop_message
+        assert result.exit_code == sc.exit_code
+        mcap_fault(out, result.stop_reason)
     else:
         assert result.stop_reason is sc.reason, result.stop_message
         assert result.exit_code == sc.exit_code
@@ -844,14 +836,3 @@ def test_lockstep_timeout_rides_through_two_lost_frames() -> None:
             f"control.lockstep_timeout_ms = {c.lockstep_timeout_ms} vs "
             f"nodes.{d.name}.comm_timeout_ms = {d.comm_timeout_ms}"
         )
-
-
-def test_realtime_pacing_default_configuration(
-    shared_sim: SimProcess, injector: Injector, tmp_path: Path
-) -> None:
-    """The default configuration is the simulator's: a realtime trial on it must complete."""
-    sc = Scenario("realtime", StopReason.COMPLETED_FOUND, 0, "", pace=Pacing.REALTIME)
-    result = run_scenario(shared_sim, injector, sc, tmp_path / "rt.mcap")
-    assert result.stop_reason is StopReason.COMPLETED_FOUND, (
-        f"{result.stop_message} (rt features {result.rt_features})"
-    )

@@ -13,9 +13,8 @@ so every frame of cycle k is out before SYNC k+1.
 from __future__ import annotations
 
 import struct
-import threading
 import time
-from collections.abc import Hashable, Iterator
+from collections.abc import Hashable
 from dataclasses import dataclass, field
 
 import pytest
@@ -25,13 +24,12 @@ from drivers.config import SeekerConfig
 from drivers.errors import BusError
 from sim.arbitration import Arbiter, ArbitrationSettings, Offer, priority
 from sim.bus_server import BusServer
-from sim.traffic import RawPeer, control_elements, send_element, sync_counter
+from sim.traffic import FLOOD_ID, SENDERS, RawPeer, run_load_pattern, send_element, sync_counter
 
 CFG = SeekerConfig()
 PERIOD_S = CFG.control.period_ns / 1e9
 BITRATE = CFG.bus.bitrate
 SETTINGS = ArbitrationSettings.from_config(CFG)
-FLOOD_ID = 0x7F0
 _U32 = struct.Struct("<I")
 #: 8-byte standard frames back to back fill the bitrate exactly
 FLOOD_RATE_HZ = BITRATE / frame_bits(8)
@@ -228,113 +226,31 @@ def test_bad_settings_are_refused(kwargs: dict[str, float]) -> None:
 # ----------------------------------------------------------------- over TCP, 8 clients + flood
 
 
-def _pace(t0: float, k: int, period_s: float) -> None:
-    wait = t0 + k * period_s - time.monotonic()
-    if wait > 0:
-        time.sleep(wait)
-
-
-@pytest.fixture
-def loaded_bus() -> Iterator[BusServer]:
-    with BusServer(port=0, bitrate=BITRATE, arbitration=SETTINGS) as srv:
-        yield srv
-
-
-def test_eight_clients_at_1khz_and_a_flood_over_tcp(loaded_bus: BusServer) -> None:
-    srv = loaded_bus
+def test_eight_clients_at_1khz_and_a_flood_over_tcp() -> None:
+    """Master, both drives and five observers (8 clients) with the 1 kHz control pattern,
+    plus a flood client at the bitrate's limit; senders and observers are child processes."""
     cycles = 1500
-    names = ["master", "drive1", "drive2", "sensor", "logger", "dump", "probe", "monitor"]
-    peers = {n: RawPeer(srv.port, n) for n in names}
-    flooder = RawPeer(srv.port, "flood", raw=False)  # sends only: it never reads its socket
-    flood_name = flooder.address
-    flood_sent = [0]
-    running = threading.Event()
-    running.set()
-    try:
-        time.sleep(0.1)  # past the handshake grace
-        t0 = time.monotonic() + 0.05
-
-        def control(name: str) -> None:
-            for k in range(cycles):
-                _pace(t0, k, PERIOD_S)
-                peers[name].send(control_elements(CFG, k)[name])
-
-        def flood_loop() -> None:
-            while running.is_set():
-                due = int((time.monotonic() - t0) * FLOOD_RATE_HZ) - flood_sent[0]
-                if due > 0:
-                    batch = b"".join(
-                        send_element(FLOOD_ID, _U32.pack(flood_sent[0] + i) + bytes(4))
-                        for i in range(due)
-                    )
-                    flooder.send(batch)
-                    flood_sent[0] += due
-                time.sleep(PERIOD_S)
-
-        threads = [
-            threading.Thread(target=control, args=(n,)) for n in ("master", "drive1", "drive2")
-        ]
-        threads.append(threading.Thread(target=flood_loop))
-        for t in threads:
-            t.start()
-        for t in threads[:3]:
-            t.join(60)
-        running.clear()
-        threads[3].join(10)
-        # wait until the server has nothing left waiting and every observer saw the last SYNC
-        deadline = time.monotonic() + 20
-        last_sync = sync_counter(cycles - 1)
-        while time.monotonic() < deadline:
-            done = all(
-                p.seen.get(CFG.control.sync_cob_id, [None])[-1] == last_sync
-                for n, p in peers.items()
-                if n != "master"
-            )
-            if done and srv.stats().pending_frames == 0:
-                break
-            time.sleep(0.05)
-        time.sleep(0.2)
+    with BusServer(port=0, bitrate=BITRATE, arbitration=SETTINGS) as srv:
+        out = run_load_pattern(srv.port, CFG, cycles, FLOOD_RATE_HZ)
         st = srv.stats()
-    finally:
-        running.clear()
-        for p in (*peers.values(), flooder):
-            p.close()
-
-    expected: dict[int, list[int]] = {
-        CFG.control.sync_cob_id: [sync_counter(k) for k in range(cycles)],
-    }
-    for d in CFG.drives:
-        assert d.tpdo_motion and d.tpdo_status and d.rpdo_torque
-        expected[d.tpdo_motion.cob_id] = list(range(cycles))
-        expected[d.tpdo_status.cob_id] = list(range(0, cycles, d.tpdo_status.transmission_type))
-        expected[d.rpdo_torque.cob_id] = list(range(cycles))
-    senders: dict[str, set[int]] = {"master": {CFG.control.sync_cob_id}}
-    for i, d in enumerate(CFG.drives):
-        assert d.tpdo_motion and d.tpdo_status and d.rpdo_torque
-        senders["master"].add(d.rpdo_torque.cob_id)
-        senders[f"drive{i + 1}"] = {d.tpdo_motion.cob_id, d.tpdo_status.cob_id}
-    for name, peer in peers.items():
-        own = senders.get(name, set())
-        for cob, seqs in expected.items():
-            if cob in own:
-                assert cob not in peer.seen, f"{name} got its own 0x{cob:03X} back"
-                continue
-            # every control frame, once, in order
-            assert peer.seen.get(cob) == seqs, f"{name}: 0x{cob:03X} lost or reordered"
-        got = peer.seen.get(FLOOD_ID, [])
-        assert got == sorted(got) and len(set(got)) == len(got)
-        assert len(got) + st.throttled_total == flood_sent[0], name
-    # the flood was the one throttled, and only it
-    assert st.arbitration and st.throttled_total > 0
-    assert st.throttled_by_client == ((flood_name, st.throttled_total),)
+    assert len(out.seen) + len(SENDERS) == 8
+    # every control frame reached every observer, once and in order
+    assert out.control_faults(CFG) == []
+    for seen in out.seen.values():  # the flood's delivered frames: in order, once each
+        got = seen.get(FLOOD_ID, [])
+        assert got == sorted(set(got))
+    # the flood did flood, and it alone was throttled: what it lost never arrived anywhere
+    assert out.flood_sent >= 0.9 * FLOOD_RATE_HZ * cycles * PERIOD_S
+    assert st.arbitration and st.throttled_total > 0 and st.pending_frames == 0
+    assert st.throttled_by_client == ((out.flood_address, st.throttled_total),)
+    assert set(out.flood_received()) == {out.flood_sent - st.throttled_total}
     assert st.clients_dropped == 0 and st.dropped_total == 0
-    assert flood_sent[0] >= 0.9 * FLOOD_RATE_HZ * cycles * PERIOD_S  # it did flood
     ctl_waits = [w for cob, w in st.max_wait_us_by_id if cob != FLOOD_ID]
     print(
-        f"flood sent {flood_sent[0]}, throttled {st.throttled_total}; longest control wait "
-        f"{max(ctl_waits, default=0.0):.0f} us (bus clock); by id {st.max_wait_us_by_id}"
+        f"flood sent {out.flood_sent}, throttled {st.throttled_total}; longest control wait "
+        f"{max(ctl_waits, default=0.0):.0f} us; by id {st.max_wait_us_by_id}"
     )
-    assert "throttled" in st.line() and flood_name in st.line()
+    assert "throttled" in st.line() and out.flood_address in st.line()
 
 
 def test_the_unlimited_bus_carries_a_flood_untouched() -> None:

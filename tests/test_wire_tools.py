@@ -183,7 +183,7 @@ def test_seeker_bus_reports_who_was_throttled() -> None:
         assert "arbitration: on" in proc.stdout.readline()
         rx = RawPeer(port, "rx")
         flood = RawPeer(port, "flood", raw=False)
-        n = 200  # 27 ms of a 1 Mbit/s bus in one write: the window passes ~7, 4 wait
+        n = 200  # 27 ms of a 1 Mbit/s bus in one write: the 10 ms window passes ~74, 4 wait
         flood.send(
             b"".join(send_element(0x7F0, i.to_bytes(4, "little") + bytes(4)) for i in range(n))
         )

@@ -82,6 +82,9 @@ class TrialSpec:
     seed: int
     out_path: str
     config_path: str | None = None
+    #: raster campaigns: the coin at a point (x, y) [m] of the rectangle (coin_s_m is NaN)
+    coin_xy_m: tuple[float, float] | None = None
+    path_kind: str = ""
 
     @property
     def trial_id(self) -> str:
@@ -101,6 +104,10 @@ def run_real_trial(spec: TrialSpec) -> dict[str, Any]:
     from tools.trial_runner import TrialRequest, run_trial
 
     cfg = load_config(spec.config_path)
+    if spec.path_kind:
+        from dataclasses import replace
+
+        cfg = replace(cfg, path=replace(cfg.path, kind=spec.path_kind))
     req = TrialRequest(
         policy=spec.policy,
         coin_s_m=spec.coin_s_m,
@@ -111,6 +118,11 @@ def run_real_trial(spec: TrialSpec) -> dict[str, Any]:
         dry_run=False,
         seed=spec.seed,
     )
+    if spec.coin_xy_m is not None:
+        from tools.raster_trial import run_area_trial
+
+        result = run_area_trial(req, spec.coin_xy_m, config_path=spec.config_path)
+        return {**result.to_json_dict(), "coin_xy_m": list(spec.coin_xy_m)}
     return dict(run_trial(req, config_path=spec.config_path).to_json_dict())
 
 
@@ -128,11 +140,13 @@ def make_targets(n: int, length_m: float, seed: int, grid: bool) -> list[float]:
 
 
 def parse_policies(text: str) -> tuple[str, ...]:
-    """Comma-separated policy names, validated against planner.policies.Policy."""
+    """Comma-separated policy names: planner.policies.Policy, or radius-optimal (the planner's
+    optimum for the sensing radius and the Ruckig return, control.trial.RADIUS_OPTIMAL)."""
+    from control.trial import RADIUS_OPTIMAL
     from planner.policies import Policy
 
     names = tuple(p.strip() for p in text.split(",") if p.strip())
-    valid = [p.value for p in Policy]
+    valid = [p.value for p in Policy] + [RADIUS_OPTIMAL]
     bad = [p for p in names if p not in valid]
     if not names or bad:
         raise ConfigError("--policies", text, f"a comma-separated list of {', '.join(valid)}")
@@ -151,21 +165,32 @@ class CampaignPlan:
     seed: int
     grid: bool
     config_path: str | None = None
+    #: raster campaigns: the coins (x, y) [m] (targets_m is empty) and the path kind
+    coins_xy_m: tuple[tuple[float, float], ...] = ()
+    path_kind: str = ""
 
     def specs(self, out_dir: Path) -> list[TrialSpec]:
         out: list[TrialSpec] = []
+        coins: list[tuple[float, tuple[float, float] | None]] = (
+            [(math.nan, c) for c in self.coins_xy_m]
+            if self.coins_xy_m
+            else [(z, None) for z in self.targets_m]
+        )
         for r in range(self.repeats):
-            for i, z in enumerate(self.targets_m):
+            for i, (z, xy) in enumerate(coins):
                 for p in self.policies:
                     seed = (self.seed * 1_000_003 + i * 1009 + r) % (2**31)
                     path = out_dir / p / f"t{i:03d}_r{r:02d}.mcap"
-                    out.append(TrialSpec(p, i, r, z, seed, str(path), self.config_path))
+                    out.append(
+                        TrialSpec(p, i, r, z, seed, str(path), self.config_path, xy, self.path_kind)
+                    )
         return out
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
         d["policies"] = list(self.policies)
         d["targets_m"] = list(self.targets_m)
+        d["coins_xy_m"] = [list(c) for c in self.coins_xy_m]
         return d
 
 
@@ -177,17 +202,29 @@ def plan_campaign(
     grid: bool,
     cfg: SeekerConfig,
     config_path: str | None = None,
+    path_kind: str = "",
 ) -> CampaignPlan:
+    """path_kind "raster" (or a raster configuration): coins uniform over the rectangle."""
     if repeats < 1:
         raise ConfigError("--repeats", repeats, "at least 1 repeat per target")
+    config_file = str(Path(config_path).resolve()) if config_path else None
+    if (path_kind or cfg.path.kind) == "raster":
+        from control.area_trial import random_coins_m
+
+        if tuple(policies) != ("optimal",):
+            raise ConfigError(
+                "--policies", ",".join(policies), "optimal (a raster runs the optimizer's profile)"
+            )
+        if grid:
+            raise ConfigError("--grid", True, "line campaigns only; raster coins are random")
+        pc = cfg.path
+        coins = random_coins_m(pc.raster_origin_m, pc.raster_size_m, n_targets, seed)
+        return CampaignPlan(
+            tuple(policies), (), repeats, seed, False, config_file, tuple(coins), path_kind
+        )
     targets = make_targets(n_targets, cfg.path.search_length_m, seed, grid)
     return CampaignPlan(
-        tuple(policies),
-        tuple(targets),
-        repeats,
-        seed,
-        grid,
-        str(Path(config_path).resolve()) if config_path else None,
+        tuple(policies), tuple(targets), repeats, seed, grid, config_file, (), path_kind
     )
 
 
@@ -203,8 +240,9 @@ def _check_existing_plan(out_dir: Path, plan: CampaignPlan) -> None:
             f"{f} is unreadable ({exc}); remove it or choose another --out"
         ) from None
     new = plan.to_json()
-    keys = ("targets_m", "repeats", "seed", "grid", "config_path")
-    diff = [k for k in keys if old.get(k) != new[k]]
+    keys = ("targets_m", "repeats", "seed", "grid", "config_path", "coins_xy_m", "path_kind")
+    absent = {"coins_xy_m": [], "path_kind": ""}  # campaign.json written before issue 7
+    diff = [k for k in keys if old.get(k, absent.get(k)) != new[k]]
     if diff:
         raise CampaignError(
             f"{out_dir} holds a different campaign (differs in {', '.join(diff)}); "
@@ -416,6 +454,8 @@ def load_plan(out_dir: str | Path) -> CampaignPlan:
             int(d["seed"]),
             bool(d["grid"]),
             d.get("config_path"),
+            tuple((float(c[0]), float(c[1])) for c in d.get("coins_xy_m", ())),
+            str(d.get("path_kind", "")),
         )
     except FileNotFoundError:
         raise CampaignError(
@@ -477,8 +517,12 @@ def summarise(
     and repeat), model_ratio_to_optimal, ideal_ratio_to_optimal (ideal return, no radius: the
     paper's numbers) and paper_ratio_to_optimal.
     """
+    if plan.coins_xy_m:
+        from tools.raster_report import summarise_area
+
+        return summarise_area(rows, plan, cfg)
+    from control.trial import search_profile
     from planner.cost import expected_time_s, total_times_s
-    from planner.policies import plan as plan_profile
 
     L, A = cfg.path.search_length_m, cfg.path.accel_mps2
     ret, radius = model_for(cfg)
@@ -492,8 +536,9 @@ def summarise(
     policies: dict[str, Any] = {}
     model_expected: dict[str, float] = {}
     ideal_expected: dict[str, float] = {}
+    profiles = {p: search_profile(cfg, p) for p in plan.policies}
     for p in plan.policies:
-        prof = plan_profile(p, L, A)
+        prof = profiles[p]
         model_expected[p] = expected_time_s(prof, return_model=ret, sensor_radius_m=radius)
         ideal_expected[p] = expected_time_s(prof)
     opt = "optimal" if "optimal" in plan.policies else None
@@ -502,7 +547,7 @@ def summarise(
         coins = [z for _, z in found[p].values()]
         mean, sem = _mean_sem(times)
         at_targets = (
-            float(sum(total_times_s(plan_profile(p, L, A), coins, ret, radius))) / len(coins)
+            float(sum(total_times_s(profiles[p], coins, ret, radius))) / len(coins)
             if coins
             else math.nan
         )

@@ -108,15 +108,20 @@ def bench_planner(quick: bool) -> list[Row]:
 
 
 def bench_bus(quick: bool) -> list[Row]:
+    import inspect
+
     m = _module("bench_bus")
     k = 5 if quick else 1
     control_fps = 6000.0  # SYNC + 2 torque + 2 motion TPDOs per ms + status every 2nd ms
     slow = m.run("1 kHz", 5000 // k, 1000.0)
     flat = m.run("flat out", 100_000 // k, 0.0)
-    rate, med_us, p99_us = m.run_lockstep(20_000 // k)
+    lockstep_args: tuple[object, ...] = (20_000 // k,)
+    if "arbitration" in inspect.signature(m.run_lockstep).parameters:
+        lockstep_args += (True,)  # the bus as `seeker sim` serves it
+    rate, med_us, p99_us = m.run_lockstep(*lockstep_args)
     cost_us, server_fps = m.run_server_cost(200_000 // k)
     lossy = "" if slow.lost == flat.lost == 0 else f"lost {slow.lost} + {flat.lost} frames"
-    return [
+    rows = [
         Row(
             "bus",
             "one-way latency at 1 kHz, two stock clients",
@@ -147,6 +152,21 @@ def bench_bus(quick: bool) -> list[Row]:
             f"{server_fps / control_fps:.1f} × the control traffic",
         ),
     ]
+    if hasattr(m, "run_load"):
+        flood_hz = 1_000_000 / 135  # 8-byte frames back to back at 1 Mbit/s
+        lr = m.run_load("control + flood at the bitrate", 5000 // k, flood_hz)
+        rows.append(
+            Row(
+                "bus",
+                "8 control clients + flood at the bitrate: longest control-frame wait",
+                lr.control_wait_us(),
+                "µs (bus clock)",
+                f"flood got {lr.flood_received / max(lr.flood_sent, 1):.2f} of its offer "
+                f"({lr.stats.throttled_total} throttled)",
+                f"{len(lr.bad)} control frames lost or reordered",
+            )
+        )
+    return rows
 
 
 def bench_sim(quick: bool) -> list[Row]:

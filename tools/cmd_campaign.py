@@ -27,8 +27,16 @@ def _positive_int(name: str) -> Callable[[str], int]:
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--policies",
-        default="optimal,bang-bang,certainty-equivalence",
-        help="comma-separated policies (default: all three)",
+        default=None,
+        help="comma-separated policies (default: all three; radius-optimal is the planner's "
+        "optimum for the sensing radius; a raster runs optimal only)",
+    )
+    parser.add_argument(
+        "--path",
+        choices=("line", "raster"),
+        default=None,
+        help="search path (default: path.kind of --config); raster: coins uniform over the "
+        "rectangle path.raster_origin_m/raster_size_m",
     )
     parser.add_argument(
         "--targets",
@@ -76,11 +84,14 @@ def run(args: argparse.Namespace) -> int:
     from drivers.config import load_config
     from tools.campaign import parse_executor, parse_policies, plan_campaign, run_campaign
 
-    policies = parse_policies(args.policies)
     parse_executor(args.executor)
     cfg = load_config(args.config)
+    raster = (args.path or cfg.path.kind) == "raster"
+    default = "optimal" if raster else "optimal,bang-bang,certainty-equivalence"
+    policies = parse_policies(args.policies or default)
+    path_kind = args.path if args.path and args.path != cfg.path.kind else ""
     plan = plan_campaign(
-        policies, args.targets, args.repeats, args.seed, args.grid, cfg, args.config
+        policies, args.targets, args.repeats, args.seed, args.grid, cfg, args.config, path_kind
     )
     outcome = run_campaign(
         plan,
@@ -111,7 +122,20 @@ def _fmt(x: object, digits: int = 4) -> str:
 
 
 def format_table(summary: dict[str, object]) -> str:
-    """The per-policy numbers of summary.json as a plain-text table."""
+    """The per-policy numbers of summary.json as a plain-text table (raster: its numbers)."""
+    area = summary.get("raster")
+    if isinstance(area, dict):
+        cmp = summary.get("comparison", {})
+        assert isinstance(cmp, dict)
+        return (
+            f"raster: {area['n_found']}/{area['n_trials']} found, mean total "
+            f"{_fmt(area['mean_total_time_s'])} s (predicted "
+            f"{_fmt(area['mean_predicted_total_time_s'])} s), max |measured/predicted - 1| "
+            f"{_fmt(area['max_time_deviation'])}, max final error "
+            f"{_fmt(area['max_final_error_m'] * 1000, 2)} mm\n"
+            f"expected time: optimizer {_fmt(cmp['mc_optimal_s'])} s, naive "
+            f"{_fmt(cmp['mc_naive_s'])} s (saving {_fmt(cmp['mc_saving'] * 100, 1)} %)"
+        )
     policies = summary.get("policies", {})
     assert isinstance(policies, dict)
     lines = [

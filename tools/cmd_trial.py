@@ -41,6 +41,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the embedded simulator")
     add_bus_arguments(parser)
+    from tools.raster_trial import add_area_arguments  # --path raster, --coin-xy (issue 7)
+
+    add_area_arguments(parser)
 
 
 def _text(d: dict[str, object]) -> str:
@@ -72,8 +75,12 @@ def run(args: argparse.Namespace) -> int:
     from control.loop import Pacing
     from drivers.errors import ConfigError
     from tools.busopts import bus_spec_from_args, config_from_args
+    from tools.raster_trial import dispatch
     from tools.trial_runner import TrialRequest, run_trial
 
+    area_code = dispatch(args)  # a raster trial runs there; None: the line trial below
+    if area_code is not None:
+        return area_code
     if not math.isfinite(args.coin):
         raise ConfigError("--coin", args.coin, "a finite position in m along the path")
     cfg = config_from_args(args)

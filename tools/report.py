@@ -30,7 +30,12 @@ from tools.campaign import (
     summarise,
 )
 
-COLORS = {"optimal": "tab:red", "bang-bang": "tab:blue", "certainty-equivalence": "tab:green"}
+COLORS = {
+    "optimal": "tab:red",
+    "bang-bang": "tab:blue",
+    "certainty-equivalence": "tab:green",
+    "radius-optimal": "tab:purple",
+}
 ALL_POLICIES = ("optimal", "bang-bang", "certainty-equivalence")
 
 
@@ -149,16 +154,16 @@ def fig3b_total_times(
     """Total time against coin position with the model's curves (paper Fig. 3b)."""
     import numpy as np
 
+    from control.trial import search_profile
     from planner.cost import total_times_s
-    from planner.policies import plan as plan_profile
 
     plt = _plt()
-    L, A = cfg.path.search_length_m, cfg.path.accel_mps2
+    L = cfg.path.search_length_m
     ret, radius = model_for(cfg)
     z = np.linspace(0.0, L, 201)
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for p in plan.policies:
-        prof = plan_profile(p, L, A)
+        prof = search_profile(cfg, p)
         color = COLORS.get(p, "k")
         ax.plot(z, total_times_s(prof, z, ret, radius), color=color, lw=1.5, label=f"{p}: model")
         ax.plot(
@@ -247,6 +252,15 @@ def results_table(summary: dict[str, Any]) -> str:
         "+14.6 % and +41.4 %.",
         "The ratio's standard error is paired by coin (every policy searched the same coins).",
     ]
+    if "radius-optimal" in pol and "optimal" in pol:
+        e = pol["radius-optimal"]
+        notes.append(
+            "Finite sensing radius: the planner's optimum for the "
+            f"{setup['sensing_radius_m'] * 1000:g} mm radius and the Ruckig return "
+            f"(radius-optimal) against the paper's profile (optimal): measured "
+            f"{_pct(e.get('ratio_to_optimal'))} ± {_f(e.get('ratio_sem'), 4)}, model "
+            f"{_pct(e.get('model_ratio_to_optimal'))} on the expected total time."
+        )
     return "\n".join(lines + notes) + "\n"
 
 
@@ -260,6 +274,8 @@ def make_report(out_dir: str | Path, *, target_index: int | None = None) -> Repo
         raise CampaignError(
             f"{out} has no finished trials yet; run `seeker campaign --out {out}` first"
         )
+    if plan.coins_xy_m:
+        return _area_report(out, plan, cfg, rows)
     if target_index is not None and not 0 <= target_index < len(plan.targets_m):
         from drivers.errors import ConfigError
 
@@ -291,6 +307,38 @@ def make_report(out_dir: str | Path, *, target_index: int | None = None) -> Repo
         "",
         result.table_md,
         "",
+        *[f"![{f.stem}]({f.name})" for f in result.figures],
+        "",
+    ]
+    result.results_md = rep / "results.md"
+    result.results_md.write_text("\n".join(md))
+    return result
+
+
+def _area_report(
+    out: Path, plan: CampaignPlan, cfg: SeekerConfig, rows: list[tuple[Any, dict[str, Any]]]
+) -> ReportOutcome:
+    """The report of a raster campaign: Fig. 4 and the raster rows of results.md."""
+    from dataclasses import replace
+
+    from tools.raster_report import area_results_md, compare_profiles, fig4_raster
+
+    if plan.path_kind:
+        cfg = replace(cfg, path=replace(cfg.path, kind=plan.path_kind))
+    rep = out / "report"
+    rep.mkdir(exist_ok=True)
+    result = ReportOutcome()
+    summary = summarise(rows, plan, cfg)
+    cmp = compare_profiles(cfg)
+    result.figures.append(fig4_raster(cfg, cmp, rep / "fig4_raster_profile.png", plan.coins_xy_m))
+    result.table_md = area_results_md(summary)
+    md = [
+        "# Beyond the paper: optimal search over a raster",
+        "",
+        f"Campaign: {len(plan.coins_xy_m)} coins uniform over the rectangle × {plan.repeats} "
+        f"repeats (seed {plan.seed}).",
+        "",
+        result.table_md,
         *[f"![{f.stem}]({f.name})" for f in result.figures],
         "",
     ]

@@ -1,0 +1,222 @@
+"""A raster trial end to end: coin at a point of the rectangle, simulator, controller, MCAP.
+
+:func:`run_area_trial` is :func:`tools.trial_runner.run_trial` for a coin at (x, y) [m]
+(:func:`control.area_trial.prepare_area_trial`); it composes the same pieces of
+:mod:`tools.trial_runner` (embedded simulator, staging, recorder, controller, result) and
+records the raster densely enough to show every pass and switch-back in Foxglove's 3D panel.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from dataclasses import replace
+from typing import Any
+
+import can
+import canopen
+
+from control.area_trial import prepare_area_trial, random_coins_m
+from control.telemetry import TelemetrySink
+from control.trial import TrialPlan, run_controller
+from drivers.bus import open_bus
+from drivers.config import validate
+from drivers.errors import ConfigError
+from drivers.robot import load_robot
+from tools.trial_runner import (
+    Prompt,
+    TeeSink,
+    TrialRequest,
+    TrialResult,
+    _final_error_m,
+    _prompt_operator,
+    _result,
+    _stage_sim,
+    _stop_notifier,
+    embedded_simulator,
+    trial_meta,
+)
+
+#: spacing of the path points recorded for the 3D scene [m]
+SCENE_POINT_SPACING_M = 0.002
+
+
+def area_meta(req: TrialRequest, tp: TrialPlan) -> dict[str, Any]:
+    """The recorder's metadata of an area trial: the line trial's plus the dense raster."""
+    meta = trial_meta(req.config, tp, req)
+    n = max(101, int(tp.path.length_m / SCENE_POINT_SPACING_M) + 1)
+    meta["path_points_m"] = tp.path.points_m(n).tolist()
+    meta["path_kind"] = req.config.path.kind
+    meta["locate_error_bound_m"] = tp.locator.worst_error_m if tp.locator else 0.0
+    return meta
+
+
+def run_area_trial(
+    req: TrialRequest,
+    coin_xy_m: tuple[float, float],
+    *,
+    config_path: str | None = None,
+    prompt: Prompt | None = None,
+    sink: TelemetrySink | None = None,
+) -> TrialResult:
+    """Run one raster trial with the coin at coin_xy_m [m] (req.coin_s_m is ignored; the
+    result's coin_s_m is the predicted detection arc length). Errors as run_trial."""
+    cfg = validate(req.config)
+    robot = load_robot(cfg)
+    tp = prepare_area_trial(cfg, robot, coin_xy_m)
+    req = replace(req, coin_s_m=tp.coin_s_m, policy=tp.policy)
+    with contextlib.ExitStack() as stack:
+        spec = req.bus
+        if spec is None:
+            spec = stack.enter_context(embedded_simulator(cfg, config_path, req.sim_args, req.seed))
+        bus = open_bus(spec)
+        stack.callback(bus.shutdown)
+        network = canopen.Network(bus)
+        network.notifier = can.Notifier(bus, network.listeners, 0.1)
+        stack.callback(_stop_notifier, network)
+        client = None
+        if cfg.sim_control.node_id:
+            client = _stage_sim(cfg, network, tp)
+        elif prompt is not None:
+            _prompt_operator(tp, prompt)
+        else:
+            raise ConfigError(
+                "sim_control.node_id",
+                0,
+                "real hardware needs an operator prompt: run `seeker trial`",
+            )
+        recorder = None
+        if req.out_path:
+            from tools.recorder import install_signal_finaliser, open_recorder
+
+            recorder = open_recorder(req.out_path, cfg, area_meta(req, tp))
+            stack.callback(recorder.close)
+            stack.callback(install_signal_finaliser(recorder))
+        out: TelemetrySink | None = sink
+        if recorder is not None:
+            out = recorder if sink is None else TeeSink(recorder, sink)
+        outcome = run_controller(cfg, robot, bus, tp, req.pace, out, req.dry_run, network)
+        final_error = _final_error_m(network, bus, client) if client is not None else None
+        result = _result(cfg, tp, req, outcome, final_error)
+        if recorder is not None:
+            summary = result.to_json_dict()
+            summary["coin_xy_m"] = list(tp.coin_xy_m)
+            recorder.summary(outcome.cycles * cfg.control.period_ns, summary)
+            result.recorder_dropped = int(recorder.dropped)
+        return result
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+# --------------------------------------------------------------------------- CLI (seeker trial)
+
+
+def _xy(text: str) -> tuple[float, float]:
+    import argparse
+    import math
+
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a point X,Y in m; pass e.g. --coin-xy 0.01,0.41"
+        ) from None
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise argparse.ArgumentTypeError(f"{text!r} must be finite coordinates in m")
+    return x, y
+
+
+def add_area_arguments(parser: Any) -> None:
+    """``seeker trial`` options of the area search (--coin becomes optional: line paths only)."""
+    for action in parser._actions:  # argparse has no public way to relax a required option
+        if "--coin" in action.option_strings:
+            action.required = False
+            action.help = "coin position along the path [m] (line path; required there)"
+    g = parser.add_argument_group("raster (area) search")
+    g.add_argument(
+        "--path",
+        choices=("line", "raster"),
+        default=None,
+        help="search path (default: path.kind of the configuration; raster: the rectangle of "
+        "path.raster_origin_m/raster_size_m)",
+    )
+    g.add_argument("--coin-xy", type=_xy, default=None, metavar="X,Y", help="raster: coin [m]")
+    g.add_argument(
+        "--coin-seed",
+        type=int,
+        default=None,
+        metavar="N",
+        help="raster: coin uniform over the rectangle from this seed (default without --coin-xy)",
+    )
+
+
+def dispatch(args: Any) -> int | None:
+    """Run the area trial of ``seeker trial`` when the path is a raster; None for the line
+    (after checking that --coin was given)."""
+    import json
+    import sys
+
+    from control.loop import Pacing
+    from tools.busopts import bus_spec_from_args, config_from_args
+
+    cfg = config_from_args(args)
+    kind = args.path or cfg.path.kind
+    if kind == "line":
+        if args.coin is None:
+            raise ConfigError("--coin", None, "required on the line path: a position in m")
+        if args.path == "line" and cfg.path.kind != "line":
+            raise ConfigError(
+                "--path", "line", f"the configuration's path.kind is {cfg.path.kind!r}"
+            )
+        return None
+    if args.coin is not None:
+        raise ConfigError("--coin", args.coin, "a line-path option; on a raster use --coin-xy X,Y")
+    if args.policy != "optimal":
+        raise ConfigError(
+            "--policy", args.policy, "optimal (the raster runs the optimizer's profile)"
+        )
+    cfg = replace(cfg, path=replace(cfg.path, kind=kind))
+    pc = cfg.path
+    coin = args.coin_xy
+    if coin is None:
+        seed = args.coin_seed if args.coin_seed is not None else args.seed
+        coin = random_coins_m(pc.raster_origin_m, pc.raster_size_m, 1, seed)[0]
+    pace = Pacing(args.pace or cfg.control.pace)
+    spec = bus_spec_from_args(args, cfg)
+    bus = None if spec.embedded else spec
+    if args.port is not None and spec.embedded:
+        bus = replace(spec, embedded=False)
+    if args.out and not args.out.endswith(".mcap"):
+        raise ConfigError("--out", args.out, "a file name ending in .mcap")
+
+    def prompt(text: str) -> None:
+        print(text, file=sys.stderr)
+        input()
+
+    req = TrialRequest(
+        policy="optimal",
+        coin_s_m=0.0,
+        pace=pace,
+        config=cfg,
+        bus=bus,
+        out_path=args.out,
+        dry_run=args.dry_run,
+        seed=args.seed,
+    )
+    result = run_area_trial(req, coin, config_path=args.config, prompt=prompt)
+    d = result.to_json_dict()
+    d["coin_xy_m"] = list(coin)
+    d["path"] = kind
+    if args.json:
+        print(json.dumps(d))
+    else:
+        err = d["final_error_m"]
+        print(
+            f"trial    raster coin at ({coin[0]:.4f}, {coin[1]:.4f}) m ({d['pace']})\n"
+            f"result   {d['stop_reason']}: {d['stop_message']}\n"
+            f"found    {d['found']}  total {d['total_time_s']:.4f} s  predicted "
+            f"{d['predicted_total_time_s']:.4f} s\n"
+            f"error    final {'-' if err is None else f'{err * 1000:.2f} mm'}  max tracking "
+            f"{d['max_tracking_error_m'] * 1000:.2f} mm"
+        )
+    if not result.stop_reason.completed:
+        print(f"seeker trial: {result.stop_message}", file=sys.stderr)
+    return result.exit_code
