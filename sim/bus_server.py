@@ -63,7 +63,9 @@ from sim.arbitration import Arbiter, ArbitrationSettings, Offer
 log = logging.getLogger(__name__)
 
 DEFAULT_PORT = 29536
-_RECV_BYTES = 65536
+#: bytes read from one client per loop iteration (~220 frames): every client with data is
+#: read in turn, so a flood's backlog cannot hold another client's frames back for long
+_RECV_BYTES = 8192
 
 
 class ClientState(Enum):
@@ -529,10 +531,14 @@ class BusServer:
 
     def _drain_wake(self) -> None:
         assert self._wake_r is not None
-        self._wake_pending = False
+        # Drain first, then clear: a waker that finds the flag still set skips its byte, and
+        # the work it queued is picked up by the processing that follows this drain. Clearing
+        # first could swallow the byte of a waker that came in between and leave the flag set
+        # with no byte pending, so the dispatcher would sleep forever.
         with contextlib.suppress(OSError):
             while self._wake_r.recv(4096):
                 pass
+        self._wake_pending = False
 
     def _accept(self) -> None:
         assert self._listener is not None and self._selector is not None
@@ -686,10 +692,10 @@ class BusServer:
         if arb is None:
             self._deliver(frame)
             return
-        verdict = arb.offer(frame, time.monotonic())
-        if verdict is Offer.NOW:
+        if arb.offer(frame, time.monotonic()) is Offer.NOW:
             self._deliver(frame)
-        elif verdict is Offer.QUEUED:
+        else:  # queued or dropped: the bus is saturated, release what has won by now (a
+            # flood's chunk of thousands of frames must not hold the queued frames back)
             self._release_arbitrated()
 
     def _release_arbitrated(self) -> None:

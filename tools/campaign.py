@@ -540,7 +540,9 @@ def summarise(
     for p in plan.policies:
         prof = profiles[p]
         model_expected[p] = expected_time_s(prof, return_model=ret, sensor_radius_m=radius)
-        ideal_expected[p] = expected_time_s(prof)
+        # the paper's J (ideal return, r = 0); none for a profile planned for a radius
+        planned_r = prof.length_m - prof.search_end_m
+        ideal_expected[p] = expected_time_s(prof) if planned_r <= 0.0 else math.nan
     opt = "optimal" if "optimal" in plan.policies else None
     for p in plan.policies:
         times = [t for t, _ in found[p].values()]

@@ -251,7 +251,7 @@ def _final_error_m(network: canopen.Network, bus: can.BusABC, client: Any) -> fl
     try:
         d = float(client.true_state().coin_distance_m)
         return d if d >= 0 else None
-    except (DeviceError, BusError):
+    except (DeviceError, BusError, can.CanError, OSError):  # e.g. the simulator is gone
         return None
     finally:
         notifier.stop(1.0)
