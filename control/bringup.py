@@ -5,12 +5,15 @@ package (a :class:`canopen.Network` on that bus, one :class:`canopen.RemoteNode`
 with its EDS from ``drivers/data`` when one matches the configured product code):
 
 1. NMT pre-operational for every configured node;
-2. identity 0x1018:1..3 read and compared with the configuration
-   (:class:`~drivers.errors.IdentityMismatchError` when it differs: nothing is enabled);
-3. drives: mode 0x6060 = 10 (cyclic synchronous torque), max torque 0x6072, rated torque
-   0x6076 checked against the configuration; the PDOs (COB-IDs, transmission types and
-   mappings of the configuration) written per CiA 301; heartbeat producer 0x1017; the
-   sensor's TPDO and heartbeat likewise;
+2. every node must answer SDO (:class:`~drivers.errors.DeviceError` naming the node when
+   not), then :func:`drivers.probe.check_nodes` compares it with the configuration: device
+   type 0x1000, identity 0x1018 (:class:`~drivers.errors.IdentityMismatchError`), drives'
+   supported modes 0x6502 (cyclic synchronous torque), rated torque 0x6076 and encoder
+   resolution 0x608F (when the drive has it). Every ERROR finding of the probe refuses the
+   bring-up with the probe's message (DeviceError): nothing is enabled;
+3. drives: mode 0x6060 = 10 (cyclic synchronous torque), max torque 0x6072; the PDOs
+   (COB-IDs, transmission types and mappings of the configuration) written per CiA 301;
+   heartbeat producer 0x1017; the sensor's TPDO and heartbeat likewise;
 4. NMT start; target torque 0 sent; CiA 402 to OPERATION ENABLED (Shutdown → Switch on →
    Enable operation, a fault reset first when a drive is in FAULT), statusword polled by SDO
    while SYNC is produced (drives evaluate their state machine per SYNC);
@@ -27,7 +30,6 @@ import configparser
 import contextlib
 import struct
 import time
-from pathlib import Path
 
 import can
 import canopen
@@ -42,10 +44,11 @@ from drivers.cia402 import (
     controlword_for,
     state_from_statusword,
 )
-from drivers.config import DriveConfig, Identity, PdoConfig, SeekerConfig
+from drivers.config import DATA_DIR, DriveConfig, Identity, PdoConfig, SeekerConfig
 from drivers.errors import BringUpError, DeviceError, IdentityMismatchError
 from drivers.nmt import NmtCommand, encode_nmt
 from drivers.pdo import PdoCodec
+from drivers.probe import FindingKind, check_nodes, refusals
 
 #: SDO exchanges are repeated this often when no answer comes (a lost frame)
 SDO_ATTEMPTS = 5
@@ -62,10 +65,10 @@ NMT_SETTLE_S = 0.02
 
 
 def _eds_for(identity: Identity) -> str | None:
-    """The packaged EDS whose [DeviceInfo] ProductNumber is the identity's product code."""
-    root = Path(__file__).resolve().parents[1] / "drivers" / "data"
+    """The packaged EDS (in :data:`drivers.config.DATA_DIR`) whose [DeviceInfo] ProductNumber
+    is the identity's product code, or None."""
     try:
-        entries = [e for e in root.iterdir() if e.name.lower().endswith(".eds")]
+        entries = [e for e in DATA_DIR.iterdir() if e.name.lower().endswith(".eds")]
     except OSError:
         return None
     for path in sorted(entries):
@@ -177,22 +180,25 @@ class BringUp:
                         node.id,
                     ) from None
 
-    def _check_identity(self, node: canopen.RemoteNode, name: str, want: Identity) -> None:
-        got = Identity(
-            self._read_u(node, Obj.IDENTITY, 1, "<I", "vendor id"),
-            self._read_u(node, Obj.IDENTITY, 2, "<I", "product code"),
-            self._read_u(node, Obj.IDENTITY, 3, "<I", "revision"),
+    def _refuse_mismatches(self) -> None:
+        """Raise when the probe's checks find the hardware contradicting the configuration:
+        IdentityMismatchError when the first refusal is an identity, else DeviceError; the
+        message lists every refusal (the probe's own words)."""
+        _, findings = check_nodes(self.cfg, self.nodes, pdos=False)
+        bad = refusals(findings)
+        for f in findings:
+            if f not in bad:
+                self._log(f"bring-up check: {f.message}", LogLevel.INFO)
+        if not bad:
+            return
+        first = bad[0]
+        cls = IdentityMismatchError if first.kind is FindingKind.IDENTITY_MISMATCH else DeviceError
+        raise cls(
+            "refusing to enable the drives: "
+            + "; ".join(f"[{f.kind.value}] {f.message}" for f in bad)
+            + "; nothing was enabled",
+            first.node_id,
         )
-        if got != want:
-            raise IdentityMismatchError(
-                f"{name} (node {node.id}) identifies as vendor 0x{got.vendor_id:08X} product "
-                f"0x{got.product_code:08X} revision 0x{got.revision:08X}, the configuration "
-                f"expects "
-                f"vendor 0x{want.vendor_id:08X} product 0x{want.product_code:08X} revision "
-                f"0x{want.revision:08X}: fix the [nodes]/[sensor] identity or the wiring; "
-                "nothing was enabled",
-                node.id,
-            )
 
     def _pdo_matches(
         self, node: canopen.RemoteNode, comm: int, mapping: int, pdo: PdoConfig
@@ -241,14 +247,6 @@ class BringUp:
 
     def _configure_drive(self, node: canopen.RemoteNode, d: DriveConfig) -> None:
         self._write(node, Obj.MODES_OF_OPERATION, 0, "<b", OperationMode.CYCLIC_SYNC_TORQUE, "mode")
-        rated_mnm = self._read_u(node, Obj.RATED_TORQUE, 0, "<I", "rated torque")
-        want_mnm = round(d.rated_torque_nm * 1000)
-        if rated_mnm != want_mnm:
-            raise DeviceError(
-                f"{d.name} (node {d.node_id}) reports rated torque 0x6076 = {rated_mnm} mN·m, the "
-                f"configuration says {d.rated_torque_nm} N·m: fix nodes.{d.name}.rated_torque_nm",
-                d.node_id,
-            )
         self._write(node, Obj.MAX_TORQUE, 0, "<H", d.max_torque_permille, "max torque")
         assert d.rpdo_torque and d.rpdo_control and d.tpdo_motion and d.tpdo_status
         self._configure_pdo(node, Obj.RPDO1_COMM, Obj.RPDO1_MAPPING, d.rpdo_torque)
@@ -325,10 +323,11 @@ class BringUp:
             for _, nid, _ in devices:
                 self._nmt(NmtCommand.ENTER_PRE_OPERATIONAL, nid)
             time.sleep(NMT_SETTLE_S)
-            for name, nid, ident in devices:
+            for _, nid, ident in devices:
                 node = self._node(nid, ident)
-                self._check_identity(node, name, ident)
-                self._log(f"{name} (node {nid}) identity ok")
+                self._read_u(node, Obj.IDENTITY, 1, "<I", "vendor id")  # answers SDO at all?
+            self._refuse_mismatches()
+            self._log("identity, device type, modes, rated torque, encoder: as configured")
             for d in cfg.drives:
                 self._configure_drive(self.nodes[d.node_id], d)
                 self._log(f"{d.name}: mode 10, max torque {d.max_torque_permille} ‰, PDOs mapped")

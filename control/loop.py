@@ -62,6 +62,16 @@ _K_EMCY = 4
 _K_HEARTBEAT = 5
 
 
+def detect_latency_s(cfg: SeekerConfig) -> float:
+    """Latency [s] from the sensor's physical crossing to the feedback sample the loop pairs
+    its edge with: ``control.detect_latency_s``, or when that is negative (the default) the
+    sensor's switching delay plus half a control period (see ControlConfig)."""
+    c = cfg.control
+    if c.detect_latency_s >= 0.0:
+        return c.detect_latency_s
+    return cfg.sensor.switching_delay_s + 0.5 * c.period_ns / 1e9
+
+
 class Pacing(Enum):
     """How SYNC is paced."""
 
@@ -285,9 +295,8 @@ class ControlLoop:
         self._brake_accel = cfg.path.accel_mps2
         self._brake_jerk = cfg.ret.jerk_mps3
         self._brake_cycles = math.ceil(c.max_brake_s * 1e9 / c.period_ns)
-        #: lag [s] from the physical crossing to the cycle that sees its edge: the switching
-        #: delay plus, on average, half a period (edges are released at the next SYNC)
-        self._edge_lag_s = cfg.sensor.switching_delay_s + 0.5 * c.period_ns / 1e9
+        #: lag [s] from the physical crossing to the feedback sample paired with its edge
+        self._edge_lag_s = detect_latency_s(cfg)
 
     # ------------------------------------------------------------------ frames
 
@@ -598,8 +607,10 @@ class ControlLoop:
                     # frames carried the edge and then by the sensor's own lag
                     xm, ym = self.robot.tool_position(q)
                     s_meas = ref.path_coordinate(xm, ym)
-                    age_s = max(self._sample_sync[0] - self._edge_sync, 0) * period_s
-                    s_edge = s_meas - float(ref.sva[1]) * (age_s + self._edge_lag_s)
+                    lag_s = max(self._sample_sync[0] - self._edge_sync, 0) * period_s
+                    lag_s += self._edge_lag_s
+                    # back along the reference: s(t - lag) = s - v·lag + a·lag²/2
+                    s_edge = s_meas - lag_s * (float(ref.sva[1]) - 0.5 * float(ref.sva[2]) * lag_s)
                     if ref.detect(s_edge):
                         detect_cycle = cycle
                         sink.segments(ts_ns, Phase.RETURN.value, [])

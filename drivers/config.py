@@ -232,19 +232,29 @@ class ControlConfig:
     sync_cob_id: int = 0x80
     #: coin estimate = detection point + this offset along the path (the sensing radius)
     detect_offset_m: float = 0.015
+    #: time from the physical crossing of the switching distance to the feedback sample the
+    #: controller pairs the edge with; the detection point is stepped back along the path by
+    #: the reference speed × this (plus the age of that sample) [s]. < 0 (default): derived,
+    #: sensor.switching_delay_s + half a period (the edge comes out at the next SYNC, together
+    #: with the drives' sample of that SYNC: on average half a period after the output edge).
+    #: On hardware whose sensor sends its edge at once (not at SYNC), measure it.
+    detect_latency_s: float = -1.0
     #: the controller predicts the state this many periods ahead (the CST actuation delay)
     delay_compensation_cycles: float = 1.0
-    #: lockstep: how long one cycle waits while no drive has answered its SYNC (a stalled
-    #: simulator), and how long for the second drive once the first has answered [ms]
-    lockstep_timeout_ms: float = 50.0
+    #: lockstep: how long one cycle waits while no drive has answered its SYNC, and how long
+    #: for the second drive once the first has answered [ms]. A simulator stalled by a loaded
+    #: machine must not become a missed cycle (lockstep is deterministic only if it waits),
+    #: but twice the wait must stay under the drives' comm_timeout_ms (a lost SYNC).
+    lockstep_timeout_ms: float = 200.0
     lockstep_partial_timeout_ms: float = 20.0
     #: realtime: feedback is awaited until this fraction of the period after the deadline
     realtime_collect_fraction: float = 0.7
     #: realtime: sleep until this long before the deadline, then spin [ns]
     spin_ns: int = 200_000
-    #: realtime: SCHED_FIFO priority to ask for (0 = do not), memory locking, CPU (-1 = any);
-    #: each is applied only when the OS permits it
-    rt_priority: int = 50
+    #: realtime: SCHED_FIFO priority to ask for (0 = do not: the simulator's default, so that
+    #: tests and benchmarks never starve a shared machine; a real arm's file sets e.g. 50),
+    #: memory locking, CPU (-1 = any); each is applied only when the OS permits it
+    rt_priority: int = 0
     lock_memory: bool = True
     cpu: int = -1
     #: configuration-time check: the path's feedforward torque may use at most this fraction
@@ -539,6 +549,12 @@ def validate(cfg: SeekerConfig) -> SeekerConfig:
         "0 < scale <= 1 (reduced-torque mode below 1)",
     )
     _check(c.max_trial_s > 0, "control.max_trial_s", c.max_trial_s, "a positive time in s")
+    _check(
+        c.detect_latency_s == -1.0 or 0 <= c.detect_latency_s < 0.1,
+        "control.detect_latency_s",
+        c.detect_latency_s,
+        "-1 (derived from sensor.switching_delay_s and control.period_ns) or 0..0.1 s",
+    )
     _check(
         0 <= c.delay_compensation_cycles <= 5,
         "control.delay_compensation_cycles",

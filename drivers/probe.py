@@ -15,6 +15,9 @@ parameters; then back to OPERATIONAL if its heartbeat said so) and reads everyth
 It never writes to a node whose identity, device profile or supported modes contradict the
 configuration.
 
+:func:`check_nodes` runs the same per-node checks through nodes someone else already has on
+a running network (bring-up refuses to enable on every :func:`refusals` finding).
+
 PDO slots: the configured PDOs of a node occupy the node's RPDOs and TPDOs in the order of
 :func:`pdo_slots` (drive: RPDO1 = rpdo_torque, RPDO2 = rpdo_control, TPDO1 = tpdo_motion,
 TPDO2 = tpdo_status; sensor: TPDO1 = tpdo_input), as the CiA 301 predefined connection set
@@ -25,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
@@ -44,7 +48,7 @@ from drivers.config import (
     SeekerConfig,
     SimControlConfig,
 )
-from drivers.errors import BusError
+from drivers.errors import BusError, ConfigError
 from drivers.nmt import HEARTBEAT_BASE, NmtCommand, NmtState, encode_nmt
 
 #: CiA 402 position encoder resolution: sub 1 encoder increments, sub 2 motor revolutions
@@ -357,13 +361,20 @@ class _SdoFailure:
 
 
 class _Node:
-    """SDO reads and writes of one node through the canopen package (no object dictionary)."""
+    """SDO reads and writes of one node through a canopen RemoteNode (its object dictionary
+    is not used: every access names index and subindex)."""
 
-    def __init__(self, network: canopen.Network, node_id: int, timeout_s: float) -> None:
+    def __init__(self, node_id: int, remote: canopen.RemoteNode) -> None:
         self.node_id = node_id
-        self.remote = canopen.RemoteNode(node_id, ObjectDictionary())
-        self.remote.sdo.RESPONSE_TIMEOUT = timeout_s
-        network.add_node(self.remote)
+        self.remote = remote
+
+    @classmethod
+    def add(cls, network: canopen.Network, node_id: int, timeout_s: float) -> _Node:
+        """A new RemoteNode (empty object dictionary) for ``node_id`` on ``network``."""
+        remote = canopen.RemoteNode(node_id, ObjectDictionary())
+        remote.sdo.RESPONSE_TIMEOUT = timeout_s
+        network.add_node(remote)
+        return cls(node_id, remote)
 
     def read(
         self, index: int, sub: int, signed: bool = False, attempts: int = READ_ATTEMPTS
@@ -480,6 +491,16 @@ class _Checker:
         vendor, product, revision = (int(p) for p in parts if p is not None)
         self.report.readings["identity"] = _identity_text(vendor, product, revision)
         return vendor, product, revision
+
+    def check_expected(self, exp: ExpectedNode, pdos: bool = True) -> bool:
+        """Every check of an expected node (PDOs only with ``pdos``). False: not writable."""
+        writable = self.check_common(exp)
+        if exp.drive is not None:
+            writable = self.check_drive(exp, exp.drive) and writable
+        if pdos:
+            for slot in exp.slots:
+                self.check_pdo(exp, slot)
+        return writable
 
     def check_common(self, exp: ExpectedNode) -> bool:
         """Device type, identity, heartbeat. Returns False when the node must not be written."""
@@ -793,7 +814,7 @@ def _confirm_missing(
     for node_id in expected_nodes(cfg):
         if node_id in disc.found:
             continue
-        node = _Node(network, node_id, timeout_s)
+        node = _Node.add(network, node_id, timeout_s)
         answer = node.read(Obj.DEVICE_TYPE, 0, attempts=1)  # the scan asked already
         if not isinstance(answer, _SdoFailure) or answer.code is not None:
             disc.sdo_answered.add(node_id)  # a value or an abort: the node is there
@@ -825,7 +846,7 @@ def _inspect(
         reports.append(rep)
         if node_id not in found:
             continue
-        node = _Node(network, node_id, timeout_s)
+        node = _Node.add(network, node_id, timeout_s)
         checker = _Checker(node, rep, findings)
         # liveness first: a node that does not answer now is reported once, not per object
         alive = node.read(Obj.DEVICE_TYPE, 0)
@@ -847,11 +868,7 @@ def _inspect(
         if exp is None:
             unexpected_identities[node_id] = checker.identity()
             continue
-        writable = checker.check_common(exp)
-        if exp.drive is not None:
-            writable = checker.check_drive(exp, exp.drive) and writable
-        for slot in exp.slots:
-            checker.check_pdo(exp, slot)
+        writable = checker.check_expected(exp)
         handles[node_id] = (node, writable, checker.dirty)
     for node_id, exp in expected.items():
         if node_id in found:
@@ -892,6 +909,39 @@ def _inspect(
             )
         )
     return reports, findings, handles
+
+
+def check_nodes(
+    cfg: SeekerConfig, remotes: Mapping[int, canopen.RemoteNode], *, pdos: bool = True
+) -> tuple[list[NodeReport], list[Finding]]:
+    """Check configured nodes that are known to answer, through canopen RemoteNodes already
+    on a network whose notifier runs (bring-up's nodes): the same checks and messages as
+    :func:`probe` (device type, identity, heartbeat; drives: supported modes, rated and max
+    torque, encoder resolution 0x608F; the PDOs only with ``pdos``), without the bus scan.
+
+    ``remotes``: node id -> RemoteNode, each id a configured drive or the sensor (else
+    ConfigError). Returns the node reports and the findings (see :func:`refusals`).
+    """
+    expected = expected_nodes(cfg)
+    reports: list[NodeReport] = []
+    findings: list[Finding] = []
+    for node_id, remote in remotes.items():
+        exp = expected.get(node_id)
+        if exp is None or exp.role is NodeRole.SIM_CONTROL:
+            raise ConfigError(
+                "node id", node_id, "a node id of a configured drive or of the sensor"
+            )
+        rep = NodeReport(node_id, exp.name, exp.role, True)
+        reports.append(rep)
+        _Checker(_Node(node_id, remote), rep, findings).check_expected(exp, pdos)
+    return reports, findings
+
+
+def refusals(findings: list[Finding]) -> list[Finding]:
+    """The findings that forbid enabling the drives: every ERROR-severity one (the hardware
+    contradicts the configuration; SETTING findings are fixed by writing, INFO ones are
+    unverifiable)."""
+    return [f for f in findings if f.severity is Severity.ERROR]
 
 
 def budget_dict(budget: BusBudget) -> dict[str, Any]:

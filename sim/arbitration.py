@@ -15,7 +15,13 @@ frame time apart, the head of queue with the lowest CAN identifier (an 11-bit id
 whose queue already holds ``max_pending`` frames loses the excess (:attr:`Offer.DROPPED`,
 counted per sender): a flood fills its own queue and loses its own frames, while the head
 frame of a sender with lower ids waits for at most one frame in transmission plus the
-heads of lower id.
+heads of lower id. A frame whose sender has nothing waiting and that outranks every waiting
+head goes out at once while the backlog is within ``window_s + preempt_s``: the releases
+keep the backlog at ``window_s``, so a high-priority frame does not wait for the dispatch
+loop's next wake-up (the timer's ~1 ms granularity, and a server process the OS did not
+run for a few ms reads several cycles at once), as on a real bus it waits at most for the
+frame in transmission. The bus carries at most ``window_s + preempt_s`` of bus time more
+than the bitrate over any interval.
 
 The bus clock runs with the wall clock, and SYNCs (``sync_cob_id`` with 0 or 1 data bytes)
 may pull it ahead: a SYNC clock advances one ``sync_period_s`` per SYNC and the bus clock is
@@ -91,13 +97,15 @@ class ArbitrationSettings:
     frames wait (the largest burst that passes without added latency); max_pending: frames
     one sender's transmit queue holds; sync_period_s [s]: bus time one SYNC stands for
     (0 = the bus clock follows the wall clock only); sync_catch_up_s [s]: how far the SYNC
-    clock may lag (late SYNCs sent back to back within it add no bus time)."""
+    clock may lag (late SYNCs sent back to back within it add no bus time); preempt_s [s]:
+    the extra backlog an arriving frame that outranks everything waiting may go out on."""
 
     window_s: float = 0.01
     max_pending: int = 256
     sync_cob_id: int = 0x80
     sync_period_s: float = 0.001
     sync_catch_up_s: float = 0.02
+    preempt_s: float = 0.005
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.window_s <= 1.0:
@@ -106,13 +114,15 @@ class ArbitrationSettings:
             raise BusError(f"max_pending {self.max_pending} must be at least 1 frame per sender")
         if not 0.0 <= self.sync_period_s <= 1.0:
             raise BusError(f"sync_period_s {self.sync_period_s} must be within 0..1 s (0 = off)")
+        if not 0.0 <= self.preempt_s <= 1.0:
+            raise BusError(f"preempt_s {self.preempt_s} must be within 0..1 s")
         if not 0.0 <= self.sync_catch_up_s <= 10.0:
             raise BusError(f"sync_catch_up_s {self.sync_catch_up_s} must be within 0..10 s")
 
     @classmethod
     def from_config(cls, cfg: SeekerConfig, max_pending: int = 256) -> ArbitrationSettings:
-        """The configuration's SYNC COB-ID and period, a window of 10 periods and a SYNC
-        catch-up of 20 periods."""
+        """The configuration's SYNC COB-ID and period, a window of 10 periods, a preemption
+        margin of 5 periods and a SYNC catch-up of 20 periods."""
         period_s = cfg.control.period_ns / 1e9
         return cls(
             window_s=10 * period_s,
@@ -120,6 +130,7 @@ class ArbitrationSettings:
             sync_cob_id=cfg.control.sync_cob_id,
             sync_period_s=period_s,
             sync_catch_up_s=20 * period_s,
+            preempt_s=5 * period_s,
         )
 
 
@@ -151,6 +162,7 @@ class Arbiter(Generic[F]):
         self.sync_cob_id = st.sync_cob_id
         self.sync_period_s = st.sync_period_s
         self.sync_catch_up_s = st.sync_catch_up_s
+        self.preempt_s = st.preempt_s
         #: worst-case seconds per frame by (extended, data bytes)
         self._frame_s = tuple(tuple(b / bitrate for b in row) for row in WORST_BITS)
         self._clock_s = 0.0  # bus clock
@@ -212,12 +224,18 @@ class Arbiter(Generic[F]):
         if not ext and frame.arbitration_id == self.sync_cob_id and len(frame.data) <= 1:
             self._note_sync()
             clock = self._clock_s
-        if not self._pending and self._free_s - clock <= self.window_s:
+        backlog = self._free_s - clock
+        origin = frame.origin
+        queue = self._queues.get(origin)
+        if (not self._pending and backlog <= self.window_s) or (
+            not queue
+            and backlog <= self.window_s + self.preempt_s
+            and self._pending
+            and priority(frame.arbitration_id, ext) < self._heads[0][0]
+        ):
             self._free_s = max(self._free_s, clock) + self._frame_s[ext][len(frame.data)]
             self._immediate += 1
             return Offer.NOW
-        origin = frame.origin
-        queue = self._queues.get(origin)
         if queue is None:
             queue = self._queues[origin] = collections.deque()
         elif len(queue) >= self.max_pending:

@@ -96,7 +96,7 @@ _ELEMENT = st.one_of(
     st.builds(
         lambda i, d, bs: f"< send {i} {d} {' '.join(bs)} >".encode(),
         st.one_of(
-            st.integers(0, 0xFFF).map(lambda v: f"{v:03x}"),
+            st.integers(0, 0xFFF).map(lambda v: f"{v ^ 0x100 if v in GOOD_IDS else v:03x}"),
             st.integers(0, 0xFFFFFFFF).map(lambda v: f"{v:08x}"),
             st.text("0123456789abcdefgxyz-+_ ", max_size=9),
         ),
@@ -371,6 +371,8 @@ BAD_VALUES = [
     (["campaign", "--out", "{tmp}/c", "--workers", "0"], "--workers"),
     (["report", "{tmp}/nowhere"], "nowhere"),
     (["bench", "--out", "{tmp}/no/such/dir/B.md"], "no/such/dir"),
+    (["bench", "--out", "{tmp}/B.txt"], "B.txt"),
+    (["bench", "--only", "planner,warp", "--out", "{tmp}/B.md"], "planner,warp"),
 ]
 
 
@@ -488,3 +490,18 @@ def test_real_trial_file_read_back_after_truncation(
     frames = [m.data for m in part.topic("/can/raw")]
     assert frames and frames == [m.data for m in full.topic("/can/raw")][: len(frames)]
     assert CFG.control.sync_cob_id in {f["id"] for f in frames}
+
+
+def test_bench_rewrites_only_its_own_section(tmp_path: Path) -> None:
+    from tools.cmd_bench import SECTION_TITLE, Row, rewrite, table
+
+    md = tmp_path / "BENCHMARKS.md"
+    md.write_text("# Benchmarks\n\nIntro.\n\n## Bus\n\nbus figures\n\n## Planner\n\nplanner\n")
+    for value in (1.0, 2.5):
+        text = f"{SECTION_TITLE}\n\n" + table([Row("x", "figure", value, "µs", "ratio")]) + "\n"
+        rewrite(md, text)
+    out = md.read_text()
+    assert out.count(SECTION_TITLE) == 1
+    assert "| x | figure | 2.5 | µs | ratio |  |" in out and "| 1 |" not in out
+    assert out.index("Intro.") < out.index(SECTION_TITLE) < out.index("## Bus")
+    assert "## Bus\n\nbus figures\n\n## Planner\n\nplanner\n" in out

@@ -51,8 +51,6 @@ ROOT = Path(__file__).resolve().parents[1]
 CFG = SeekerConfig()
 #: how long a simulator process may take to print its ready line [s]
 READY_TIMEOUT_S = 60.0
-#: a frame lost in lockstep costs one lockstep timeout; keep it short in the loss scenarios
-LOSSY = replace(CFG, control=replace(CFG.control, lockstep_timeout_ms=10.0))
 
 pytestmark = pytest.mark.slow
 
@@ -255,7 +253,8 @@ def assert_at_rest(inj: Injector) -> None:
 
 
 def assert_nothing_left(sim: SimProcess, threads_before: set[threading.Thread]) -> None:
-    """No process but the shared simulator, no thread the trial started, still running."""
+    """No process but the shared simulator ``sim``, no thread the trial started, still
+    running."""
     assert set(children_of(os.getpid())) <= {sim.proc.pid}
     deadline = time.monotonic() + 2.0
     while True:
@@ -389,9 +388,6 @@ def run_scenario(sim: SimProcess, inj: Injector, sc: Scenario, out: Path) -> Tri
 
 # --------------------------------------------------------------------------- the scenarios
 
-#: the lockstep pacing waits this long for a lost frame in the loss scenarios (see
-#: test_lockstep_timeout_rides_through_two_lost_frames for the default)
-LOSSY = replace(CFG, control=replace(CFG.control, lockstep_timeout_ms=50.0))
 #: a false detection must end the trial well before this
 SHORT = replace(CFG, control=replace(CFG.control, max_trial_s=6.0))
 
@@ -467,7 +463,6 @@ SHARED = [
         StopReason.COMPLETED_FOUND,
         0,
         "at rest over the coin",
-        config=LOSSY,
         during=(0.02, lambda i: i.sim.inject(drop_rate_permille=10)),
         check=_gaps(5),
     ),
@@ -476,7 +471,6 @@ SHARED = [
         StopReason.COMPLETED_FOUND,
         0,
         "at rest over the coin",
-        config=LOSSY,
         during=(0.02, lambda i: i.sim.inject(drop_rate_permille=50)),
         check=_gaps(50),
         stall_after_s=45.0,
@@ -685,8 +679,9 @@ def _trial_cli(*args: str) -> subprocess.Popen[str]:
     )
 
 
-def test_simulator_killed_mid_trial(tmp_path: Path) -> None:
-    """SIGKILL of the simulator process: the controller ends with a bus error, exit 1."""
+def test_simulator_killed_mid_trial(shared_sim: SimProcess, tmp_path: Path) -> None:
+    """SIGKILL of the simulator process (a private one): the controller ends with a bus
+    error, exit 1."""
     threads = set(threading.enumerate())
     sim = SimProcess()
     out = tmp_path / "trial.mcap"
@@ -704,8 +699,8 @@ def test_simulator_killed_mid_trial(tmp_path: Path) -> None:
     assert stop_time_s(result.stop_message) >= 0.3
     assert result.final_error_m is None  # nobody left to ask
     mcap_fault(out, StopReason.BUS_ERROR)
-    assert children_of(os.getpid()) == []
-    assert_nothing_left(sim, threads)
+    assert sim.proc.pid not in children_of(os.getpid())
+    assert_nothing_left(shared_sim, threads)
 
 
 def test_controller_killed_drives_fall_back_on_their_own(
@@ -759,6 +754,27 @@ def test_controller_sigterm_mid_trial_is_a_controlled_stop(
     assert_disabled(injector)
     mcap_fault(out, StopReason.INTERRUPTED)
     assert children_of(os.getpid()) == [shared_sim.proc.pid]
+
+
+def test_cli_reports_a_drive_fault_with_exit_1_and_one_line(
+    shared_sim: SimProcess, injector: Injector, tmp_path: Path
+) -> None:
+    """``seeker trial`` itself: a drive fault mid-trial is exit code 1, the text result and one
+    stderr line with the reason, no traceback, and the MCAP file names it."""
+    injector.clear()
+    out = tmp_path / "cli.mcap"
+    with listening(injector) as log:
+        proc = _trial_cli("--port", str(shared_sim.port), "--out", str(out))
+        _wait_for(lambda: log.syncs > 300, 60.0, "300 SYNCs of the trial")
+        injector.sim.inject(drive_fault=2)
+        stdout, stderr = proc.communicate(timeout=30.0)
+    assert proc.returncode == 1, stderr
+    assert "Traceback" not in stderr
+    lines = [ln for ln in stderr.splitlines() if ln.startswith("seeker trial:")]
+    assert len(lines) == 1 and "EMCY from elbow: error code 0x5000" in lines[0], stderr
+    assert "result   emcy: EMCY from elbow" in stdout
+    mcap_fault(out, StopReason.EMCY)
+    assert_disabled(injector)
 
 
 def test_embedded_simulator_does_not_outlive_a_killed_trial(tmp_path: Path) -> None:
@@ -829,7 +845,7 @@ def test_silence_burst_injection_is_confirmed(shared_sim: SimProcess, injector: 
 def test_lockstep_timeout_rides_through_two_lost_frames() -> None:
     """In lockstep a lost SYNC or TPDO costs one lockstep timeout of wall clock with no SYNC on
     the bus; two in a row must stay inside the drives' communication-loss timeout, or 1 %
-    frame loss ends trials with EMCY 0x8130 (the loss scenarios above use 50 ms)."""
+    frame loss ends trials with EMCY 0x8130."""
     c = CFG.control
     for d in CFG.drives:
         assert 2 * c.lockstep_timeout_ms < d.comm_timeout_ms, (

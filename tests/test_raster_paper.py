@@ -72,7 +72,7 @@ def test_search_profile_is_the_closed_form_and_radius_optimal_beats_it() -> None
 
 
 def _run(ref: ReferenceStreamer, detect_at_s: float, period_s: float) -> list[tuple[float, ...]]:
-    out = []
+    out: list[tuple[float, ...]] = []
     k = 0
     detected = False
     while k < 5000:

@@ -4,10 +4,12 @@ The model is tested on synthetic time first (deterministic: the arbiter reads no
 then over TCP with eight socketcand clients carrying the full 1 kHz control traffic plus a
 flood client at the bitrate's limit.
 
-The timing bound stated and checked here: on a saturated bus, a control frame waits at most
-one control cycle's worth of frames ahead of it plus one worst-case frame in transmission,
-(bits of the largest cycle + 135) / bitrate = 800 µs at 1 Mbit/s, under one 1 ms period,
-so every frame of cycle k is out before SYNC k+1.
+The timing stated and checked here: with the senders on time, a control frame on a bus
+saturated by a lower-priority flood is never queued: it outranks every waiting flood frame
+and goes out at once (wait 0), while the flood gets what the bus has left; every frame of
+cycle k is delivered before SYNC k+1. A frame that does have to queue (its sender's own
+frames wait, e.g. after a catch-up burst) waits for the frames ahead of it in its queue and
+those of lower id, one worst-case frame time (135 µs at 1 Mbit/s) each.
 """
 
 from __future__ import annotations
@@ -155,11 +157,8 @@ def test_a_flood_at_the_bitrate_limit_loses_its_own_frames_only() -> None:
         sent = [tx for tx in control if tx.origin == origin]
         assert [tx for tx in ctl if tx.origin == origin] == sent
     # on time: within the stated bound, and before the next SYNC
-    bound_s = (_cycle_bits() + frame_bits(8)) / BITRATE
-    assert bound_s < PERIOD_S
-    waits = [t - tx.t_s for t, tx in run.delivered if tx.origin != "flood"]
-    assert max(waits) <= bound_s + 1e-12
-    assert max(waits) > 0  # the bus was saturated: some control frames did wait
+    assert all(run.verdicts[id(tx)] is Offer.NOW for tx in control)  # never queued: wait 0
+    assert all(t == tx.t_s for t, tx in run.delivered if tx.origin != "flood")
     sync_times = [t for t, tx in run.delivered if tx.arbitration_id == CFG.control.sync_cob_id]
     for t, tx in run.delivered:
         if tx.origin != "flood" and tx.seq + 1 < cycles:
@@ -178,7 +177,9 @@ def test_a_flood_at_the_bitrate_limit_loses_its_own_frames_only() -> None:
 
 
 def test_arbitration_order_lowest_id_first_fifo_per_sender() -> None:
-    arb: Arbiter[Tx] = Arbiter(BITRATE, ArbitrationSettings(window_s=0.0, sync_period_s=0.0))
+    arb: Arbiter[Tx] = Arbiter(
+        BITRATE, ArbitrationSettings(window_s=0.0, sync_period_s=0.0, preempt_s=0.0)
+    )
     first = Tx(0x700, False, bytes(8), "a", 0.0, 0)
     assert arb.offer(first, 0.0) is Offer.NOW  # the wire is busy for 135 µs
     queued = [
@@ -202,8 +203,24 @@ def test_arbitration_order_lowest_id_first_fifo_per_sender() -> None:
     assert priority(0x200, False) < priority(0x200 << 18, True) < priority(0x201, False)
 
 
+def test_a_frame_that_outranks_everything_waiting_goes_out_at_once() -> None:
+    settings = ArbitrationSettings(window_s=0.0, preempt_s=0.001, sync_period_s=0.0)
+    arb: Arbiter[Tx] = Arbiter(BITRATE, settings)
+    assert arb.offer(Tx(0x7F0, False, bytes(8), "flood", 0.0, 0), 0.0) is Offer.NOW
+    assert arb.offer(Tx(0x7F0, False, bytes(8), "flood", 0.0, 1), 0.0) is Offer.QUEUED
+    assert arb.offer(Tx(0x7F1, False, bytes(8), "other", 0.0, 0), 0.0) is Offer.QUEUED
+    # SYNCs outrank the waiting heads: out at once until the backlog passes window + preempt
+    verdicts = [arb.offer(Tx(0x080, False, b"", "master", 0.0, i), 0.0) for i in range(30)]
+    n_now = verdicts.index(Offer.QUEUED)
+    assert verdicts[:n_now] == [Offer.NOW] * n_now
+    assert n_now == 1 + int(0.001 * BITRATE - frame_bits(8)) // frame_bits(0)
+    assert set(verdicts[n_now:]) == {Offer.QUEUED}  # then FIFO behind its own waiting frame
+
+
 def test_a_full_transmit_queue_drops_the_excess_and_counts_it() -> None:
-    arb: Arbiter[Tx] = Arbiter(BITRATE, ArbitrationSettings(window_s=0.0, max_pending=3))
+    arb: Arbiter[Tx] = Arbiter(
+        BITRATE, ArbitrationSettings(window_s=0.0, max_pending=3, preempt_s=0.0)
+    )
     assert arb.offer(Tx(0x10, False, b"", "x", 0.0, 0), 0.0) is Offer.NOW
     verdicts = [arb.offer(Tx(0x10, False, b"", "x", 0.0, i), 0.0) for i in range(1, 6)]
     assert verdicts == [Offer.QUEUED] * 3 + [Offer.DROPPED] * 2

@@ -40,6 +40,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="run everything but keep the drives disabled and command zero torque",
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the embedded simulator")
+    parser.add_argument(
+        "--sim-config",
+        default=None,
+        metavar="FILE",
+        help="the embedded simulator's own TOML configuration: it poses as that hardware "
+        "(default: --config); not with bus options",
+    )
     add_bus_arguments(parser)
     from tools.raster_trial import add_area_arguments  # --path raster, --coin-xy (issue 7)
 
@@ -105,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
         out_path=args.out,
         dry_run=args.dry_run,
         seed=args.seed,
+        sim_config_path=args.sim_config,
     )
     result = run_trial(req, config_path=args.config, prompt=prompt)
     d = result.to_json_dict()

@@ -118,7 +118,7 @@ def fig4_raster(
         f"raster: {ap.path.passes} passes, {ap.path.spacing_m * 1000:.1f} mm apart, "
         f"{ap.path.length_m:.2f} m"
     )
-    ax0.legend(fontsize=7, loc="upper right")
+    ax0.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=3)
     s = np.linspace(0.0, ap.path.length_m, 4000)
     ax1.plot(s, np.minimum(ap.speed_limit(s), 2.0), color="0.6", lw=0.8, label="speed limit")
     for prof, label, color, j in (

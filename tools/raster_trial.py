@@ -205,6 +205,12 @@ def dispatch(args: Any) -> int | None:
     d = result.to_json_dict()
     d["coin_xy_m"] = list(coin)
     d["path"] = kind
+    from control.area_trial import plan_area
+
+    ap = plan_area(cfg)  # cached: the plan the trial ran
+    d["locate_error_bound_m"] = ap.locator.worst_error_m
+    d["raster_passes"] = ap.path.passes
+    d["raster_spacing_m"] = ap.path.spacing_m
     if args.json:
         print(json.dumps(d))
     else:
@@ -215,7 +221,9 @@ def dispatch(args: Any) -> int | None:
             f"found    {d['found']}  total {d['total_time_s']:.4f} s  predicted "
             f"{d['predicted_total_time_s']:.4f} s\n"
             f"error    final {'-' if err is None else f'{err * 1000:.2f} mm'}  max tracking "
-            f"{d['max_tracking_error_m'] * 1000:.2f} mm"
+            f"{d['max_tracking_error_m'] * 1000:.2f} mm\n"
+            f"raster   {ap.path.passes} passes {ap.path.spacing_m * 1000:.2f} mm apart; one edge "
+            f"locates the coin to {ap.locator.worst_error_m * 1000:.2f} mm (worst case)"
         )
     if not result.stop_reason.completed:
         print(f"seeker trial: {result.stop_message}", file=sys.stderr)

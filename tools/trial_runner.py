@@ -37,7 +37,7 @@ from control.safety import StopReason
 from control.telemetry import LogLevel, TelemetrySink
 from control.trial import TrialPlan, prepare_trial, run_controller
 from drivers.bus import BusSpec, open_bus, socketcand_spec
-from drivers.config import SeekerConfig, validate
+from drivers.config import SeekerConfig, load_config, validate
 from drivers.errors import BusError, ConfigError, DeviceError
 from drivers.robot import load_robot
 
@@ -54,6 +54,9 @@ class TrialRequest:
     bus: None starts an embedded simulator subprocess on a free port (stopped afterwards).
     out_path: MCAP file to record, or None. seed: passed to the embedded simulator.
     sim_args: extra command-line arguments for the embedded simulator (fault tests).
+    sim_config_path: the embedded simulator's own TOML configuration (what the simulated
+    hardware is: other identities, encoders, node ids); None = the trial's configuration
+    file. Only with the embedded simulator (bus None).
     """
 
     policy: str
@@ -65,6 +68,7 @@ class TrialRequest:
     dry_run: bool = False
     seed: int = 0
     sim_args: tuple[str, ...] = ()
+    sim_config_path: str | None = None
 
 
 @dataclass
@@ -185,13 +189,19 @@ _PR_SET_PDEATHSIG = 1
 
 def _die_with_parent_hook() -> Callable[[], None]:
     """A preexec hook for the simulator child: SIGTERM when the trial process dies, even by
-    SIGKILL (Linux prctl PR_SET_PDEATHSIG). libc is looked up here, in the parent."""
+    SIGKILL (Linux prctl PR_SET_PDEATHSIG; the signal follows the death of the thread that
+    forks, so Popen it from the thread that lives as long as the trial). A trial that died
+    between fork and prctl is caught by comparing the parent pid. libc is looked up here, in
+    the parent."""
     name = ctypes.util.find_library("c")
     libc = ctypes.CDLL(name) if name else None
+    parent = os.getpid()
 
     def hook() -> None:
         if libc is not None:
             libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        if os.getppid() != parent:  # the trial is gone already: do not start
+            os._exit(1)
 
     return hook
 
@@ -325,12 +335,17 @@ def run_trial(
     before anything moves, BusError/DeviceError when the bus or a device fails bring-up.
     ``sink``: an extra telemetry sink (tests, live views); with --out both receive it all."""
     cfg = validate(req.config)
+    sim_cfg, sim_config_path = cfg, config_path
+    if req.sim_config_path is not None:
+        sim_cfg, sim_config_path = _sim_config(req), req.sim_config_path
     robot = load_robot(cfg)
     tp = prepare_trial(cfg, robot, req.policy, req.coin_s_m)
     with contextlib.ExitStack() as stack:
         spec = req.bus
         if spec is None:
-            spec = stack.enter_context(embedded_simulator(cfg, config_path, req.sim_args, req.seed))
+            spec = stack.enter_context(
+                embedded_simulator(sim_cfg, sim_config_path, req.sim_args, req.seed)
+            )
         bus = open_bus(spec)
         stack.callback(bus.shutdown)
         network = canopen.Network(bus)
@@ -367,6 +382,23 @@ def run_trial(
             result.recorder_dropped = int(recorder.dropped)
         return result
     raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _sim_config(req: TrialRequest) -> SeekerConfig:
+    """The embedded simulator's configuration of ``req.sim_config_path`` (ConfigError naming
+    --sim-config when it is unreadable or invalid, or when the trial has a bus of its own)."""
+    path = req.sim_config_path
+    if req.bus is not None:
+        raise ConfigError(
+            "--sim-config",
+            path,
+            "only with the embedded simulator: drop the bus options (-i/--port ...) or the "
+            "--sim-config",
+        )
+    try:
+        return load_config(path)
+    except ConfigError as exc:
+        raise ConfigError("--sim-config", path, str(exc)) from None
 
 
 def _stop_notifier(network: canopen.Network) -> None:

@@ -1,0 +1,142 @@
+"""`seeker trial` with its embedded simulator: posing as other hardware, dying with the trial.
+
+Each test starts `seeker trial` as a subprocess without bus options, so the trial starts (and
+must stop) its own `seeker sim` child.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from drivers.bus import open_bus, socketcand_spec
+from drivers.config import SeekerConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+CFG = SeekerConfig()
+
+
+def _trial(*args: str) -> subprocess.Popen[str]:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "trial", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+
+
+def _alive(pid: int) -> bool:
+    """The process exists and is not a zombie (a reaped or zombie process is dead)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def _sim_children(parent: int) -> list[tuple[int, list[str]]]:
+    """(pid, argv) of the `seeker sim` processes whose parent is ``parent``."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            argv = (entry / "cmdline").read_bytes().decode().split("\0")
+        except OSError:
+            continue
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        if ppid == parent and "tools.cli" in argv and "sim" in argv:
+            out.append((int(entry.name), argv))
+    return out
+
+
+def _posed_toml(tmp_path: Path) -> Path:
+    """configs/sim.toml with a 17-bit elbow encoder: the simulator poses as other drives."""
+    text = (ROOT / "configs" / "sim.toml").read_text(encoding="utf-8")
+    elbow = text.index("[nodes.elbow]")
+    head, tail = text[:elbow], text[elbow:]
+    old = "encoder_counts_per_rev = 1048576"
+    assert tail.count(old) == 1
+    path = tmp_path / "posed.toml"
+    path.write_text(head + tail.replace(old, "encoder_counts_per_rev = 131072"), encoding="utf-8")
+    return path
+
+
+def test_sim_config_poses_as_other_hardware_and_the_trial_refuses(tmp_path: Path) -> None:
+    p = _trial("--policy", "optimal", "--coin", "0.2", "--sim-config", str(_posed_toml(tmp_path)))
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 2, (out, err)
+    assert "Traceback" not in err
+    assert "0x608F" in err and "nodes.elbow.encoder_counts_per_rev = 1048576" in err, err
+    assert "nothing was enabled" in err
+
+
+def test_sim_config_errors_name_the_option(tmp_path: Path) -> None:
+    missing = tmp_path / "nope.toml"
+    p = _trial("--policy", "optimal", "--coin", "0.2", "--sim-config", str(missing))
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 2 and "--sim-config" in err and "Traceback" not in err, err
+    p = _trial("--policy", "optimal", "--coin", "0.2", "--port", "29999", "--sim-config", "x.toml")
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 2 and "only with the embedded simulator" in err, err
+
+
+def test_sigkilled_trial_leaves_no_simulator_behind() -> None:
+    if not Path("/proc/self/stat").exists():
+        pytest.skip("needs /proc to find the trial's simulator child")
+    p = _trial("--policy", "certainty-equivalence", "--coin", "0.45", "--json")
+    sims: list[tuple[int, list[str]]] = []
+    try:
+        deadline = time.monotonic() + 90
+        while not sims and time.monotonic() < deadline and p.poll() is None:
+            sims = _sim_children(p.pid)
+            time.sleep(0.05)
+        assert sims, "the trial started no `seeker sim` child"
+        ((sim_pid, argv),) = sims
+        port = int(argv[argv.index("--port") + 1])
+        # mid-trial: wait until the loop has sent a few hundred torque RPDOs
+        torque_cob = CFG.drives[0].rpdo_torque.cob_id  # type: ignore[union-attr]
+        bus = None
+        while bus is None and time.monotonic() < deadline:
+            try:
+                bus = open_bus(socketcand_spec("127.0.0.1", port, CFG.bus.channel))
+            except Exception:  # the server may not listen yet
+                time.sleep(0.05)
+        assert bus is not None
+        seen = 0
+        try:
+            while seen < 300 and time.monotonic() < deadline:
+                msg = bus.recv(0.5)
+                if isinstance(msg, can.Message) and msg.arbitration_id == torque_cob:
+                    seen += 1
+        finally:
+            bus.shutdown()
+        assert seen >= 300 and p.poll() is None, "the trial ended before it could be killed"
+        p.kill()  # SIGKILL: no handler, no finally in the trial runs
+        p.wait(10)
+        assert p.returncode == -signal.SIGKILL
+        gone = time.monotonic() + 1.0
+        while _alive(sim_pid) and time.monotonic() < gone:
+            time.sleep(0.02)
+        assert not _alive(sim_pid), f"seeker sim (pid {sim_pid}) survived its trial"
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(10)
+        for pid, _ in sims:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        if p.stdout is not None:
+            p.stdout.close()
+        if p.stderr is not None:
+            p.stderr.close()
