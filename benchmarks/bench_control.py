@@ -18,6 +18,7 @@ import os
 import platform
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -44,8 +45,11 @@ def _machine() -> str:
     return f"{cpu}, {os.cpu_count()} CPUs, Python {platform.python_version()}, {platform.system()}"
 
 
-def bench(realtime_s: float) -> dict[str, object]:
-    cfg = SeekerConfig()
+def bench(realtime_s: float, rt_priority: int = 0) -> dict[str, object]:
+    """rt_priority: SCHED_FIFO priority of the realtime trials (0 = none, the default
+    configuration; only where the OS permits it)."""
+    base = SeekerConfig()
+    cfg = replace(base, control=replace(base.control, rt_priority=rt_priority))
     out: dict[str, object] = {
         "machine": _machine(),
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
@@ -113,8 +117,16 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--realtime-s", type=float, default=10.0, help="realtime cycles to run [s]")
     p.add_argument("--json", action="store_true", help="print JSON only")
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        choices=range(100),
+        metavar="0..99",
+        help="SCHED_FIFO priority of the loop (default 0: none; it starves a shared machine)",
+    )
     args = p.parse_args()
-    res = bench(args.realtime_s)
+    res = bench(args.realtime_s, args.rt_priority)
     if args.json:
         print(json.dumps(res, indent=2))
         return 0

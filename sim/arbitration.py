@@ -1,27 +1,26 @@
 """CAN arbitration at a bitrate, on a bus clock: what the bus server does when it is saturated.
 
 Every frame costs its worst-case bit time (``drivers.budget.WORST_BITS`` / bitrate). The
-:class:`Arbiter` keeps the *bus clock* and the time at which the wire is free again (the
-end of the last accepted frame). A frame offered while the accepted-but-untransmitted
-backlog is at most ``window_s`` goes out at once (:attr:`Offer.NOW`): below saturation the
-model adds no latency, whatever the burst pattern within one window (the 1 kHz control
-traffic, ~57 % worst-case load, comes as one burst of up to ~665 µs of bus time per period;
-the default window of ten periods also lets a sender that fell a few cycles behind catch up
-unqueued). Beyond it
-the bus is saturated: frames wait in their sender's transmit queue (first in, first out, as
-a SocketCAN node sends its own frames in order) and :meth:`Arbiter.pop_ready` releases, one
-frame time apart, the head of queue with the lowest CAN identifier (an 11-bit id before a
-29-bit id with the same 11 base bits, as on the wire; equal ids in arrival order). A sender
-whose queue already holds ``max_pending`` frames loses the excess (:attr:`Offer.DROPPED`,
-counted per sender): a flood fills its own queue and loses its own frames, while the head
-frame of a sender with lower ids waits for at most one frame in transmission plus the
-heads of lower id. A frame whose sender has nothing waiting and that outranks every waiting
-head goes out at once while the backlog is within ``window_s + preempt_s``: the releases
-keep the backlog at ``window_s``, so a high-priority frame does not wait for the dispatch
-loop's next wake-up (the timer's ~1 ms granularity, and a server process the OS did not
-run for a few ms reads several cycles at once), as on a real bus it waits at most for the
-frame in transmission. The bus carries at most ``window_s + preempt_s`` of bus time more
-than the bitrate over any interval.
+:class:`Arbiter` keeps the *bus clock* and the time at which the wire is free again (the end
+of the last accepted frame). A frame offered while the accepted-but-untransmitted backlog is
+at most ``window_s`` goes out at once (:attr:`Offer.NOW`): below saturation the model adds
+no latency, whatever the burst pattern within one window (the 1 kHz control traffic, ~57 %
+worst-case load, comes as one burst of up to ~665 µs of bus time per period; the default
+window of ten periods also lets a sender that fell a few cycles behind catch up unqueued).
+Beyond it the bus is saturated: frames wait in their sender's transmit queue (first in,
+first out, as a SocketCAN node sends its own frames in order) and :meth:`Arbiter.pop_ready`
+releases, one frame time apart, the head of queue with the lowest CAN identifier (an 11-bit
+id before a 29-bit id with the same 11 base bits, as on the wire; equal ids in arrival
+order). A sender whose queue already holds ``max_pending`` frames loses the excess
+(:attr:`Offer.DROPPED`, counted per sender): a flood fills its own queue and loses its own
+frames, while the head frame of a sender with lower ids waits for at most one frame in
+transmission plus the heads of lower id. A frame whose sender has nothing waiting and that
+outranks every waiting head goes out at once while the backlog is within ``window_s +
+preempt_s``: the releases keep the backlog at ``window_s``, so a high-priority frame does
+not wait for the dispatch loop's next wake-up (the timer's ~1 ms granularity, and a server
+process the OS did not run for a few ms reads several cycles at once), as on a real bus it
+waits at most for the frame in transmission. The bus carries at most ``window_s +
+preempt_s`` of bus time more than the bitrate over any interval.
 
 The bus clock runs with the wall clock, and SYNCs (``sync_cob_id`` with 0 or 1 data bytes)
 may pull it ahead: a SYNC clock advances one ``sync_period_s`` per SYNC and the bus clock is
@@ -101,7 +100,7 @@ class ArbitrationSettings:
     the extra backlog an arriving frame that outranks everything waiting may go out on."""
 
     window_s: float = 0.01
-    max_pending: int = 256
+    max_pending: int = 1024
     sync_cob_id: int = 0x80
     sync_period_s: float = 0.001
     sync_catch_up_s: float = 0.02
@@ -120,7 +119,7 @@ class ArbitrationSettings:
             raise BusError(f"sync_catch_up_s {self.sync_catch_up_s} must be within 0..10 s")
 
     @classmethod
-    def from_config(cls, cfg: SeekerConfig, max_pending: int = 256) -> ArbitrationSettings:
+    def from_config(cls, cfg: SeekerConfig, max_pending: int = 1024) -> ArbitrationSettings:
         """The configuration's SYNC COB-ID and period, a window of 10 periods, a preemption
         margin of 5 periods and a SYNC catch-up of 20 periods."""
         period_s = cfg.control.period_ns / 1e9

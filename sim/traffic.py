@@ -182,7 +182,8 @@ def run_senders(
     port: int, cfg: SeekerConfig, cycles: int, flood_hz: float, start: Any, results: Any
 ) -> None:
     """Process entry: master and drives send ``cycles`` cycles at the configured period
-    (absolute deadlines; late cycles are caught up, never skipped) while a flood client
+    (absolute deadlines; after falling behind by more than a period the schedule shifts
+    instead of sending the missed cycles in a burst; no cycle is skipped) while a flood client
     sends 8-byte frames at ``flood_hz`` (0 = none). Puts ("senders", flood frames sent,
     the flood client's address, max and p99 lateness of a cycle's send [s]) on ``results``.
     Waits for ``start`` (an Event) first."""
@@ -199,13 +200,18 @@ def run_senders(
 
     late_s: list[float] = []
 
+    anchor = [t0]
+
     def control() -> None:
         for k in range(cycles):
-            due_s = t0 + k * period_s
+            due_s = anchor[0] + k * period_s
             wait = due_s - time.monotonic()
             if wait > 0:
                 time.sleep(wait)
-            late_s.append(time.monotonic() - due_s)
+            late = time.monotonic() - due_s
+            late_s.append(late)
+            if late > period_s:  # fell behind: shift the schedule, as a controller would,
+                anchor[0] += late  # rather than send the missed cycles in one burst
             elements = control_elements(cfg, k)
             for name in SENDERS:
                 if elements[name]:

@@ -136,3 +136,14 @@ def test_default_config_takes_no_realtime_priority() -> None:
     # the real arm's example asks for it, and the simulator's file leaves the default
     assert load_config(ROOT / "configs" / "real-arm.example.toml").control.rt_priority == 50
     assert load_config(ROOT / "configs" / "sim.toml").control.rt_priority == c.rt_priority
+
+
+def test_check_nodes_refuses_a_node_the_configuration_does_not_list() -> None:
+    import canopen
+
+    from drivers.errors import ConfigError
+    from drivers.probe import check_nodes
+
+    simctl = DEFAULT.sim_control.node_id
+    with pytest.raises(ConfigError, match="configured drive or of the sensor"):
+        check_nodes(DEFAULT, {simctl: canopen.RemoteNode(simctl, canopen.ObjectDictionary())})

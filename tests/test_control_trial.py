@@ -362,3 +362,32 @@ def test_bring_up_writes_the_configured_pdo_transmission_type(sim_bus: BusSpec) 
 
     assert ratio(cfg) == pytest.approx(1.0, abs=0.05)  # status TPDO on every SYNC
     assert ratio(CFG) == pytest.approx(0.5, abs=0.05)  # back to every 2nd SYNC
+
+
+@pytest.mark.parametrize("coin", [0.40, 0.45])
+def test_detection_latency_compensation_at_certainty_equivalence_speed(
+    sim_bus: BusSpec, coin: float
+) -> None:
+    """At 1.2-1.4 m/s the sensor's switching delay and the SYNC sampling put the raw
+    detection point ~1-2 mm late; stepping back by speed × latency removes that bias."""
+    from dataclasses import replace
+
+    from control.loop import detect_latency_s
+
+    raw = replace(CFG, control=replace(CFG.control, detect_latency_s=0.0))
+    period_s = CFG.control.period_ns / 1e9
+    assert detect_latency_s(CFG) == CFG.sensor.switching_delay_s + 0.5 * period_s
+    got = {}
+    for name, cfg in (("compensated", CFG), ("raw", raw)):
+        r = run_trial(
+            TrialRequest("certainty-equivalence", coin, Pacing.LOCKSTEP, cfg, bus=sim_bus)
+        )
+        assert r.found and r.coin_estimate_m is not None and r.final_error_m is not None
+        assert r.outcome is not None
+        got[name] = (r.coin_estimate_m - coin, r.final_error_m, r.outcome.handover_sva[1])
+    (est, final, speed), (raw_est, raw_final, _) = got["compensated"], got["raw"]
+    assert 1.2 < speed < 1.4
+    assert raw_est > 0.0  # the uncompensated estimate lands past the coin
+    assert abs(est) < abs(raw_est) and final < raw_final, got
+    # what is left is the sampling: at most half a period of travel (plus 0.1 mm)
+    assert abs(est) <= speed * 0.5 * period_s + 1e-4, got

@@ -6,6 +6,7 @@ must stop) its own `seeker sim` child.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -89,6 +90,9 @@ def test_sim_config_errors_name_the_option(tmp_path: Path) -> None:
     p = _trial("--policy", "optimal", "--coin", "0.2", "--port", "29999", "--sim-config", "x.toml")
     _, err = p.communicate(timeout=60)
     assert p.returncode == 2 and "only with the embedded simulator" in err, err
+    p = _trial("--policy", "optimal", "--path", "raster", "--sim-config", "x.toml")
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 2 and "only for a trial on the line path" in err, err
 
 
 def test_sigkilled_trial_leaves_no_simulator_behind() -> None:
@@ -140,3 +144,35 @@ def test_sigkilled_trial_leaves_no_simulator_behind() -> None:
             p.stdout.close()
         if p.stderr is not None:
             p.stderr.close()
+
+
+def test_trial_runs_on_posed_hardware_when_the_configuration_says_so(tmp_path: Path) -> None:
+    posed = str(_posed_toml(tmp_path))
+    p = _trial(
+        "--policy",
+        "bang-bang",
+        "--coin",
+        "0.3",
+        "--json",
+        "--config",
+        posed,
+        "--sim-config",
+        str(ROOT / "configs" / "sim.toml"),
+    )
+    _, err = p.communicate(timeout=120)  # a 20-bit simulator under a 17-bit configuration
+    assert p.returncode == 2 and "0x608F" in err and "131072" in err, err
+    p = _trial(
+        "--policy",
+        "bang-bang",
+        "--coin",
+        "0.3",
+        "--json",
+        "--config",
+        posed,
+        "--sim-config",
+        posed,
+    )
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 0, err
+    d = json.loads(out)
+    assert d["found"] is True and d["final_error_m"] < 0.005

@@ -45,7 +45,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--max-pending",
         type=int,
-        default=256,
+        default=1024,
         metavar="N",
         help="frames a client may have waiting on a saturated bus; the excess is dropped",
     )

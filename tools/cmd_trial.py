@@ -85,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     from tools.raster_trial import dispatch
     from tools.trial_runner import TrialRequest, run_trial
 
+    if args.sim_config is not None and (args.path or config_from_args(args).path.kind) != "line":
+        raise ConfigError("--sim-config", args.sim_config, "only for a trial on the line path")
     area_code = dispatch(args)  # a raster trial runs there; None: the line trial below
     if area_code is not None:
         return area_code
