@@ -22,11 +22,11 @@ from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
-from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError, Trajectory
+from ruckig import InputParameter, OutputParameter, Result, Ruckig, Trajectory
 
 from planner.errors import PlanningError
 from planner.paths import Path
-from planner.returns import RuckigReturn, StreamStatus
+from planner.returns import PLANNED, RuckigReturn, StreamStatus, calculate_move, make_input
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -46,16 +46,14 @@ class StraightReturn:
             along.accel_mps2,
             along.jerk_mps3,
         )
-        k = 1.0 / math.sqrt(2.0)
         self._otg = Ruckig(2)
         self._traj = Trajectory(2)
-        inp = InputParameter(2)
-        inp.max_velocity = [self.speed_mps * k] * 2
-        inp.max_acceleration = [self.accel_mps2 * k] * 2
-        inp.max_jerk = [self.jerk_mps3 * k] * 2
-        inp.target_velocity = [0.0, 0.0]
-        inp.target_acceleration = [0.0, 0.0]
-        self._inp = inp
+        self._inp = self.axis_input()
+
+    def axis_input(self) -> InputParameter:
+        """A two-axis Ruckig input with each axis's limits: the Euclidean ones divided by √2."""
+        k = 1.0 / math.sqrt(2.0)
+        return make_input(self.speed_mps * k, self.accel_mps2 * k, self.jerk_mps3 * k, 2)
 
     def __reduce__(self) -> tuple[type[StraightReturn], tuple[float, float, float]]:
         return (StraightReturn, (self.speed_mps, self.accel_mps2, self.jerk_mps3))
@@ -68,16 +66,10 @@ class StraightReturn:
         target_m: tuple[float, float],
     ) -> Trajectory:
         """The Ruckig trajectory from the task-space state to rest at target_m (shared object)."""
-        inp = self._inp
-        inp.current_position = list(p_m)
-        inp.current_velocity = list(v_mps)
-        inp.current_acceleration = list(a_mps2)
-        inp.target_position = list(target_m)
-        try:
-            result = self._otg.calculate(inp, self._traj)
-        except RuckigError:
-            result = Result.ErrorInvalidInput
-        if result not in (Result.Working, Result.Finished):
+        result = calculate_move(
+            self._otg, self._inp, self._traj, list(p_m), list(v_mps), list(a_mps2), list(target_m)
+        )
+        if result not in PLANNED:
             raise PlanningError(
                 f"Ruckig cannot plan the straight return from {p_m} m at {v_mps} m/s to "
                 f"{target_m} m ({result}); check the state is finite"
@@ -170,13 +162,7 @@ class StraightStreamer:
         self.limits = limits
         self.period_s = float(period_s)
         self._otg = Ruckig(2, self.period_s)
-        self._inp = InputParameter(2)
-        k = 1.0 / math.sqrt(2.0)
-        self._inp.max_velocity = [limits.speed_mps * k] * 2
-        self._inp.max_acceleration = [limits.accel_mps2 * k] * 2
-        self._inp.max_jerk = [limits.jerk_mps3 * k] * 2
-        self._inp.target_velocity = [0.0, 0.0]
-        self._inp.target_acceleration = [0.0, 0.0]
+        self._inp = limits.axis_input()
         self._out = OutputParameter(2)
         self._traj = Trajectory(2)
         self._done = True
@@ -193,17 +179,17 @@ class StraightStreamer:
         values = (*p_m, *v_mps, *a_mps2, *target_m)
         ok = all(math.isfinite(x) for x in values)
         if ok:
-            inp = self._inp
-            inp.current_position = list(p_m)
-            inp.current_velocity = list(v_mps)
-            inp.current_acceleration = list(a_mps2)
-            inp.target_position = list(target_m)
             self._otg.reset()
-            try:
-                result = self._otg.calculate(inp, self._traj)
-            except RuckigError:
-                result = Result.ErrorInvalidInput
-            ok = result in (Result.Working, Result.Finished)
+            result = calculate_move(
+                self._otg,
+                self._inp,
+                self._traj,
+                list(p_m),
+                list(v_mps),
+                list(a_mps2),
+                list(target_m),
+            )
+            ok = result in PLANNED
         self.status = StreamStatus.WORKING if ok else StreamStatus.ERROR
         self._done = not ok
 

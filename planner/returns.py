@@ -148,16 +148,10 @@ class RuckigReturn:
 
     def trajectory(self, s_m: float, v_mps: float, a_mps2: float, target_m: float) -> Trajectory:
         """The Ruckig trajectory of the return (shared object: copy what you keep)."""
-        inp = self._inp
-        inp.current_position = [s_m]
-        inp.current_velocity = [v_mps]
-        inp.current_acceleration = [a_mps2]
-        inp.target_position = [target_m]
-        try:
-            result = self._otg.calculate(inp, self._traj)
-        except RuckigError:
-            result = Result.ErrorInvalidInput
-        if result not in (Result.Working, Result.Finished):
+        result = calculate_move(
+            self._otg, self._inp, self._traj, [s_m], [v_mps], [a_mps2], [target_m]
+        )
+        if result not in PLANNED:
             raise PlanningError(
                 f"Ruckig cannot plan the return from s={s_m} m, v={v_mps} m/s, a={a_mps2} m/s² to "
                 f"{target_m} m ({result}); check the state is finite and the limits positive"
@@ -206,19 +200,48 @@ class RuckigReturn:
         return max(values[k], pos(0.5 * (lo + hi)), s_m, target_m)
 
 
-def make_input(speed_mps: float, accel_mps2: float, jerk_mps3: float) -> InputParameter:
-    """A 1-DOF Ruckig input with the given limits and target velocity/acceleration 0."""
-    inp = InputParameter(1)
-    inp.max_velocity = [speed_mps]
-    inp.max_acceleration = [accel_mps2]
-    inp.max_jerk = [jerk_mps3]
-    inp.target_velocity = [0.0]
-    inp.target_acceleration = [0.0]
-    inp.current_position = [0.0]
-    inp.current_velocity = [0.0]
-    inp.current_acceleration = [0.0]
-    inp.target_position = [0.0]
+def make_input(
+    speed_mps: float, accel_mps2: float, jerk_mps3: float, dofs: int = 1
+) -> InputParameter:
+    """A Ruckig input of dofs axes, each with the given limits [m/s, m/s², m/s³], at rest at 0
+    with target velocity/acceleration 0."""
+    inp = InputParameter(dofs)
+    inp.max_velocity = [speed_mps] * dofs
+    inp.max_acceleration = [accel_mps2] * dofs
+    inp.max_jerk = [jerk_mps3] * dofs
+    inp.target_velocity = [0.0] * dofs
+    inp.target_acceleration = [0.0] * dofs
+    inp.current_position = [0.0] * dofs
+    inp.current_velocity = [0.0] * dofs
+    inp.current_acceleration = [0.0] * dofs
+    inp.target_position = [0.0] * dofs
     return inp
+
+
+#: Ruckig results of a move it could plan
+PLANNED = (Result.Working, Result.Finished)
+
+
+def calculate_move(
+    otg: Ruckig,
+    inp: InputParameter,
+    traj: Trajectory,
+    p_m: list[float],
+    v_mps: list[float],
+    a_mps2: list[float],
+    target_m: list[float],
+) -> Result:
+    """Plan traj from the state (one value per axis: position [m], velocity [m/s],
+    acceleration [m/s²]) to rest at target_m [m] with inp's limits; an input Ruckig rejects
+    by raising (RuckigError) is Result.ErrorInvalidInput, so this never raises."""
+    inp.current_position = p_m
+    inp.current_velocity = v_mps
+    inp.current_acceleration = a_mps2
+    inp.target_position = target_m
+    try:
+        return otg.calculate(inp, traj)
+    except RuckigError:
+        return Result.ErrorInvalidInput
 
 
 class StreamStatus(IntEnum):
@@ -254,7 +277,6 @@ class ReturnStreamer:
 
     def start(self, s_m: float, v_mps: float, a_mps2: float, target_m: float) -> None:
         """Plan the return from (s [m], v [m/s], a [m/s²]) to rest at target_m [m]."""
-        inp = self._inp
         ok = (
             math.isfinite(s_m)
             and math.isfinite(v_mps)
@@ -262,16 +284,11 @@ class ReturnStreamer:
             and math.isfinite(target_m)
         )
         if ok:
-            inp.current_position = [s_m]
-            inp.current_velocity = [v_mps]
-            inp.current_acceleration = [a_mps2]
-            inp.target_position = [target_m]
             self._otg.reset()
-            try:
-                result = self._otg.calculate(inp, self._traj)
-            except RuckigError:
-                result = Result.ErrorInvalidInput
-            ok = result in (Result.Working, Result.Finished)
+            result = calculate_move(
+                self._otg, self._inp, self._traj, [s_m], [v_mps], [a_mps2], [target_m]
+            )
+            ok = result in PLANNED
         self.status = StreamStatus.WORKING if ok else StreamStatus.ERROR
         self._done = not ok
 

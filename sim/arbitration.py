@@ -31,7 +31,10 @@ clock by up to ``sync_catch_up_s`` (then it is pulled up to that lag): a realtim
 that was late and sends its overdue SYNCs back to back catches up on the schedule without
 being granted the same bus time twice.
 
-Waits (the statistics) are wall-clock seconds from a frame's offer to its release.
+Waits (the statistics) are the model's: from a frame's offer to the moment arbitration would
+have released it on the bus clock (mapped to wall seconds). The dispatch loop of a server that
+the OS did not run on time releases it later than that; that host delay is counted apart
+(``max_release_late_s``), as it is the machine's, not the bus's.
 
 All times are seconds (floats of ``time.monotonic``); the arbiter itself never reads a
 clock, so it is deterministic under test.
@@ -135,7 +138,9 @@ class ArbitrationSettings:
 
 @dataclass(frozen=True)
 class ArbiterStats:
-    """Counters since the arbiter was made. Waits are wall-clock seconds from offer to release."""
+    """Counters since the arbiter was made. Waits are seconds from offer to the model's
+    release time; ``max_release_late_s`` is how much later than that the caller popped a
+    frame (host scheduling, not arbitration)."""
 
     immediate_total: int  # frames that went out at once
     queued_total: int  # frames that waited in a transmit queue (released or still waiting)
@@ -144,6 +149,7 @@ class ArbiterStats:
     max_wait_s: float  # longest wait of a released frame
     #: (arbitration id, longest wait) of the 10 highest-priority ids that waited
     max_wait_by_id: tuple[tuple[int, float], ...]
+    max_release_late_s: float = 0.0  # longest delay of a pop_ready call past a release time
 
 
 class Arbiter(Generic[F]):
@@ -179,7 +185,8 @@ class Arbiter(Generic[F]):
         self._queued = 0
         self._dropped = 0
         self._max_wait_s = 0.0
-        #: longest wait by arbitration rank: (arbitration id, wall-clock seconds)
+        self._max_late_s = 0.0
+        #: longest wait by arbitration rank: (arbitration id, seconds)
         self._max_wait_by_rank: dict[int, tuple[int, float]] = {}
 
     # ------------------------------------------------------------------ clock
@@ -269,10 +276,16 @@ class Arbiter(Generic[F]):
         else:
             del self._queues[origin]
         self._pending -= 1
+        # when the model would have released it: once the backlog fell to the window (the bus
+        # clock runs with the wall clock between SYNCs), and not before it was queued
+        ready_s = max(queued_s, now_s - max(0.0, clock - (self._free_s - self.window_s)))
+        late = now_s - ready_s
+        if late > self._max_late_s:
+            self._max_late_s = late
         self._free_s = (
             max(self._free_s, clock) + self._frame_s[frame.is_extended_id][len(frame.data)]
         )
-        wait = now_s - queued_s
+        wait = ready_s - queued_s
         if wait > self._max_wait_s:
             self._max_wait_s = wait
         best = self._max_wait_by_rank.get(rank)
@@ -298,4 +311,5 @@ class Arbiter(Generic[F]):
             pending=self._pending,
             max_wait_s=self._max_wait_s,
             max_wait_by_id=tuple(by_rank),
+            max_release_late_s=self._max_late_s,
         )

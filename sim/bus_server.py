@@ -101,12 +101,15 @@ class BusStats:
     queued_total: int = 0  # frames that waited for arbitration
     throttled_total: int = 0  # frames lost to a full transmit queue (saturated bus)
     pending_frames: int = 0  # frames waiting for arbitration now
-    max_wait_us: float = 0.0  # longest arbitration wait of a released frame [µs, wall clock]
+    max_wait_us: float = 0.0  # longest arbitration wait of a released frame [µs, bus clock]
     #: (sender, frames lost to its full transmit queue), most first; TCP clients are
     #: "host:port", local ports their name
     throttled_by_client: tuple[tuple[str, int], ...] = ()
     #: (CAN id, longest arbitration wait [µs]) of the highest-priority ids that waited
     max_wait_us_by_id: tuple[tuple[int, float], ...] = ()
+    #: longest delay of the dispatch loop past a frame's release time [µs]: the host's
+    #: scheduling (a server process the OS did not run), not the bus's arbitration
+    max_release_late_us: float = 0.0
 
     def line(self) -> str:
         """One human-readable line."""
@@ -119,7 +122,7 @@ class BusStats:
         if self.queued_total or self.throttled_total:
             text += (
                 f" | queued {self.queued_total} throttled {self.throttled_total} "
-                f"max wait {self.max_wait_us:.0f} us"
+                f"max wait {self.max_wait_us:.0f} us (host late {self.max_release_late_us:.0f} us)"
             )
             if self.throttled_by_client:
                 text += " (" + ", ".join(f"{n} {c}" for n, c in self.throttled_by_client[:3]) + ")"
@@ -274,9 +277,13 @@ class BusServer:
         self._releasing = False  # _release_arbitrated is running (frames it triggers queue)
         self._drop_rate = 0.0
         self._delay_s = 0.0
+        self._silence_from = 0.0
         self._silence_until = 0.0
         self._delayed: collections.deque[tuple[float, _Frame]] = collections.deque()
-        self._inbox: collections.deque[tuple[LocalPort, int, bool, bytes]] = collections.deque()
+        # (port, id, extended, data, monotonic time of the send [s])
+        self._inbox: collections.deque[tuple[LocalPort, int, bool, bytes, float]] = (
+            collections.deque()
+        )
         self._ports: tuple[LocalPort, ...] = ()
         self._ports_lock = threading.Lock()
         self._clients: dict[int, _Client] = {}
@@ -406,7 +413,10 @@ class BusServer:
             self._rng = random.Random(seed)
         self._drop_rate = drop_rate
         self._delay_s = delay_s
-        self._silence_until = time.monotonic() + silence_ms / 1e3 if silence_ms > 0 else 0.0
+        now = time.monotonic()
+        # frames already on their way (timestamped before now) are not part of the burst
+        self._silence_from = now
+        self._silence_until = now + silence_ms / 1e3 if silence_ms > 0 else 0.0
 
     def attach_local(self, name: str) -> LocalPort:
         """A new in-process node on this bus (see :class:`LocalPort`)."""
@@ -457,6 +467,7 @@ class BusServer:
             max_wait_us=arb.max_wait_s * 1e6 if arb else 0.0,
             throttled_by_client=tuple(by_client),
             max_wait_us_by_id=tuple((i, w * 1e6) for i, w in arb.max_wait_by_id) if arb else (),
+            max_release_late_us=arb.max_release_late_s * 1e6 if arb else 0.0,
         )
 
     # ------------------------------------------------------------------ local ports
@@ -472,7 +483,7 @@ class BusServer:
         if msg.arbitration_id < 0 or msg.arbitration_id > (0x1FFFFFFF if ext else 0x7FF):
             self._bad += 1
             return
-        self._inbox.append((port, msg.arbitration_id, ext, bytes(msg.data)))
+        self._inbox.append((port, msg.arbitration_id, ext, bytes(msg.data), time.monotonic()))
         if threading.get_ident() != self._thread_id:
             self._wake()
 
@@ -674,10 +685,11 @@ class BusServer:
     def _dispatch(self, frame: _Frame) -> None:
         """A frame arrives on the wire: apply faults, then deliver (now or later)."""
         if self._silence_until:
-            if frame.timestamp_s < self._silence_until:
+            if frame.timestamp_s >= self._silence_until:
+                self._silence_until = 0.0
+            elif frame.timestamp_s >= self._silence_from:
                 self._dropped += 1
                 return
-            self._silence_until = 0.0
         if self._drop_rate and self._rng.random() < self._drop_rate:
             self._dropped += 1
             return
@@ -725,8 +737,8 @@ class BusServer:
     def _drain_inbox(self) -> None:
         inbox = self._inbox
         while inbox:
-            port, arb, ext, data = inbox.popleft()
-            self._dispatch(_Frame(arb, ext, data, time.monotonic(), port))
+            port, arb, ext, data, ts = inbox.popleft()
+            self._dispatch(_Frame(arb, ext, data, ts, port))
 
     def _deliver(self, frame: _Frame) -> None:
         n = len(frame.data)

@@ -86,6 +86,8 @@ class Simulator:
         self._bus_faults = bus_faults
         self._drop_rate = 0.0
         self._delay_s = 0.0
+        #: a silence burst requested over SDO, started once that SDO's answer is sent
+        self._pending_silence_ms = 0.0
         self.mass_scale = mass_scale
         self.friction_scale = friction_scale
         self.robot: Robot = load_robot(cfg, mass_scale=mass_scale, friction_scale=friction_scale)
@@ -188,6 +190,8 @@ class Simulator:
                 node = self._by_id.get(cob - _SDO_RX)
                 if node is not None and node.sdo_available:
                     self.network.notify(cob, data, msg.timestamp)
+                    if self._pending_silence_ms:
+                        self._start_silence()
             elif HEARTBEAT_BASE < cob <= HEARTBEAT_BASE + 0x7F:
                 sender = cob - HEARTBEAT_BASE
                 if sender not in self._by_id:  # the master's (or another node's)
@@ -351,10 +355,22 @@ class Simulator:
             if delay_s is not None:
                 self._delay_s = delay_s
             try:
-                self._bus_faults(self._drop_rate, self._delay_s, silence_ms or 0.0)
+                self._bus_faults(self._drop_rate, self._delay_s, 0.0)
             except BusError:
                 return False
+            if silence_ms:
+                # begins after the answer of the SDO write that asked for it (handle()), so
+                # that the answer is not the burst's first victim
+                self._pending_silence_ms = silence_ms
             return True
+
+    def _start_silence(self) -> None:
+        ms, self._pending_silence_ms = self._pending_silence_ms, 0.0
+        if self._bus_faults is not None:
+            try:
+                self._bus_faults(self._drop_rate, self._delay_s, ms)
+            except BusError as exc:
+                log.warning("simulator: silence burst of %s ms refused: %s", ms, exc)
 
     def set_model(self, mass_scale: float, friction_scale: float) -> None:
         with self._lock:

@@ -7,11 +7,13 @@ the master, motion TPDOs every period and status TPDOs every second period from 
 a sensor TPDO every tenth period, each frame carrying a sequence number; four more clients
 only listen. The flood offers 8-byte frames on the lowest-priority id at the rate the wire
 can carry alone. Together they offer about 160 % of the bitrate: arbitration must keep every
-control frame, in order, on the bus clock within one period of its offer, and throttle the
+control frame, in order, released within one period of its offer, and throttle the
 flood (its own transmit queue overflows, nobody else's).
 
 Timing on the wall clock is not asserted (this machine is shared): "on time" is the server's
-own arbitration wait on its bus clock, which is what a real CAN bus would impose.
+own arbitration wait (offer to the model's release time on the bus clock,
+sim.arbitration), which is what a real CAN bus would impose: at most the frame in
+transmission plus the heads of lower id. How late the server process ran is the host's.
 """
 
 from __future__ import annotations
@@ -264,9 +266,13 @@ def test_every_control_frame_arrives_in_order_at_every_client(loaded: Any) -> No
                 assert got[cob] == expect, f"{rx_name}: frames of 0x{cob:03X} lost or reordered"
 
 
-def test_control_frames_wait_at_most_one_period_on_the_bus_clock(loaded: Any) -> None:
+def test_control_frames_wait_at_most_one_period_for_arbitration(loaded: Any) -> None:
+    """On the bus clock (the model's release time); how late the server process itself ran
+    is the host's and only reported."""
     _, _, stats = loaded
     assert stats["arbitration"]
+    assert stats["queued_total"] > 0  # the bus was saturated: frames did wait
+    print(f"host release lateness: max {stats['max_release_late_us']:.0f} us")
     waits = dict(stats["max_wait_us_by_id"])
     for ids in CONTROL_IDS.values():
         for cob in ids:

@@ -91,6 +91,9 @@ class SimProcess:
 
     def __init__(self, *extra: str) -> None:
         self.port = free_port()
+        #: children of the test process that predate this simulator (other modules' helpers,
+        #: e.g. multiprocessing's resource tracker): not the matrix's to account for
+        self.preexisting = set(children_of(os.getpid()))
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "tools.cli", "sim", "--port", str(self.port), *extra],
             stdout=subprocess.PIPE,
@@ -252,10 +255,17 @@ def assert_at_rest(inj: Injector) -> None:
     assert max(abs(w) for w in st.dq_rad_s) < 0.05, st
 
 
+def assert_only_sim_child(sim: SimProcess) -> None:
+    """The shared simulator ``sim`` is the only child this module has left running."""
+    strays = set(children_of(os.getpid())) - sim.preexisting - {sim.proc.pid}
+    assert not strays, f"processes left running: {sorted(strays)}"
+    assert sim.alive()
+
+
 def assert_nothing_left(sim: SimProcess, threads_before: set[threading.Thread]) -> None:
     """No process but the shared simulator ``sim``, no thread the trial started, still
     running."""
-    assert set(children_of(os.getpid())) <= {sim.proc.pid}
+    assert_only_sim_child(sim)
     deadline = time.monotonic() + 2.0
     while True:
         extra = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
@@ -731,7 +741,7 @@ def test_controller_killed_drives_fall_back_on_their_own(
     assert not c.complete and c.stopped_because
     assert len(c.topic("/joint_states")) > 200
     assert any(m.data["message"].startswith("trial started") for m in c.topic("/log"))
-    assert children_of(os.getpid()) == [shared_sim.proc.pid]
+    assert_only_sim_child(shared_sim)
 
 
 def test_controller_sigterm_mid_trial_is_a_controlled_stop(
@@ -753,7 +763,7 @@ def test_controller_sigterm_mid_trial_is_a_controlled_stop(
     assert_at_rest(injector)
     assert_disabled(injector)
     mcap_fault(out, StopReason.INTERRUPTED)
-    assert children_of(os.getpid()) == [shared_sim.proc.pid]
+    assert_only_sim_child(shared_sim)
 
 
 def test_cli_reports_a_drive_fault_with_exit_1_and_one_line(

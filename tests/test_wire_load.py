@@ -217,6 +217,31 @@ def test_a_frame_that_outranks_everything_waiting_goes_out_at_once() -> None:
     assert set(verdicts[n_now:]) == {Offer.QUEUED}  # then FIFO behind its own waiting frame
 
 
+def test_a_late_dispatch_counts_as_host_lateness_not_as_arbitration_wait() -> None:
+    """A server that pops 8 ms late (its process was not run): the frame's wait is what the
+    bus imposed (one frame in transmission), the 8 ms are the host's."""
+    arb: Arbiter[Tx] = Arbiter(
+        BITRATE, ArbitrationSettings(window_s=0.0, sync_period_s=0.0, preempt_s=0.0)
+    )
+    assert arb.offer(Tx(0x700, False, bytes(8), "a", 0.0, 0), 0.0) is Offer.NOW
+    assert arb.offer(Tx(0x182, False, bytes(8), "b", 0.0, 1), 0.0) is Offer.QUEUED
+    frame_s = frame_bits(8) / BITRATE
+    assert arb.pop_ready(0.008) is not None
+    st = arb.stats()
+    assert st.max_wait_s == pytest.approx(frame_s, abs=1e-9)
+    assert st.max_release_late_s == pytest.approx(0.008 - frame_s, abs=1e-9)
+    # popped on time: no lateness, the same wait
+    arb2: Arbiter[Tx] = Arbiter(
+        BITRATE, ArbitrationSettings(window_s=0.0, sync_period_s=0.0, preempt_s=0.0)
+    )
+    arb2.offer(Tx(0x700, False, bytes(8), "a", 0.0, 0), 0.0)
+    arb2.offer(Tx(0x182, False, bytes(8), "b", 0.0, 1), 0.0)
+    w = arb2.wait_s(0.0)
+    assert w is not None and arb2.pop_ready(w) is not None
+    assert arb2.stats().max_wait_s == pytest.approx(frame_s, abs=1e-9)
+    assert arb2.stats().max_release_late_s == pytest.approx(0.0, abs=1e-9)
+
+
 def test_a_full_transmit_queue_drops_the_excess_and_counts_it() -> None:
     arb: Arbiter[Tx] = Arbiter(
         BITRATE, ArbitrationSettings(window_s=0.0, max_pending=3, preempt_s=0.0)

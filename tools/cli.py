@@ -39,8 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="seeker",
         description=(
-            "Optimal linear search on a two-link arm over CANopen "
-            "(planner, controller, simulator)."
+            "Optimal linear search on a two-link arm over CANopen (planner, controller, simulator)."
         ),
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")

@@ -1,53 +1,21 @@
 """A raster trial end to end: coin at a point of the rectangle, simulator, controller, MCAP.
 
 :func:`run_area_trial` is :func:`tools.trial_runner.run_trial` for a coin at (x, y) [m]
-(:func:`control.area_trial.prepare_area_trial`); it composes the same pieces of
-:mod:`tools.trial_runner` (embedded simulator, staging, recorder, controller, result) and
-records the raster densely enough to show every pass and switch-back in Foxglove's 3D panel.
+(``TrialRequest.coin_xy_m``, planned by :func:`control.area_trial.prepare_area_trial`); the
+same code stages the simulator, records (the raster densely, to show every pass and
+switch-back in Foxglove's 3D panel), runs the controller and builds the result. This module
+adds the ``seeker trial`` options of the area search.
 """
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import replace
 from typing import Any
 
-import can
-import canopen
-
-from control.area_trial import prepare_area_trial, random_coins_m
+from control.area_trial import random_coins_m
 from control.telemetry import TelemetrySink
-from control.trial import TrialPlan, run_controller
-from drivers.bus import open_bus
-from drivers.config import validate
 from drivers.errors import ConfigError
-from drivers.robot import load_robot
-from tools.trial_runner import (
-    Prompt,
-    TeeSink,
-    TrialRequest,
-    TrialResult,
-    _final_error_m,
-    _prompt_operator,
-    _result,
-    _stage_sim,
-    _stop_notifier,
-    embedded_simulator,
-    trial_meta,
-)
-
-#: spacing of the path points recorded for the 3D scene [m]
-SCENE_POINT_SPACING_M = 0.002
-
-
-def area_meta(req: TrialRequest, tp: TrialPlan) -> dict[str, Any]:
-    """The recorder's metadata of an area trial: the line trial's plus the dense raster."""
-    meta = trial_meta(req.config, tp, req)
-    n = max(101, int(tp.path.length_m / SCENE_POINT_SPACING_M) + 1)
-    meta["path_points_m"] = tp.path.points_m(n).tolist()
-    meta["path_kind"] = req.config.path.kind
-    meta["locate_error_bound_m"] = tp.locator.worst_error_m if tp.locator else 0.0
-    return meta
+from tools.trial_runner import Prompt, TrialRequest, TrialResult, run_trial
 
 
 def run_area_trial(
@@ -60,50 +28,9 @@ def run_area_trial(
 ) -> TrialResult:
     """Run one raster trial with the coin at coin_xy_m [m] (req.coin_s_m is ignored; the
     result's coin_s_m is the predicted detection arc length). Errors as run_trial."""
-    cfg = validate(req.config)
-    robot = load_robot(cfg)
-    tp = prepare_area_trial(cfg, robot, coin_xy_m)
-    req = replace(req, coin_s_m=tp.coin_s_m, policy=tp.policy)
-    with contextlib.ExitStack() as stack:
-        spec = req.bus
-        if spec is None:
-            spec = stack.enter_context(embedded_simulator(cfg, config_path, req.sim_args, req.seed))
-        bus = open_bus(spec)
-        stack.callback(bus.shutdown)
-        network = canopen.Network(bus)
-        network.notifier = can.Notifier(bus, network.listeners, 0.1)
-        stack.callback(_stop_notifier, network)
-        client = None
-        if cfg.sim_control.node_id:
-            client = _stage_sim(cfg, network, tp)
-        elif prompt is not None:
-            _prompt_operator(tp, prompt)
-        else:
-            raise ConfigError(
-                "sim_control.node_id",
-                0,
-                "real hardware needs an operator prompt: run `seeker trial`",
-            )
-        recorder = None
-        if req.out_path:
-            from tools.recorder import install_signal_finaliser, open_recorder
-
-            recorder = open_recorder(req.out_path, cfg, area_meta(req, tp))
-            stack.callback(recorder.close)
-            stack.callback(install_signal_finaliser(recorder))
-        out: TelemetrySink | None = sink
-        if recorder is not None:
-            out = recorder if sink is None else TeeSink(recorder, sink)
-        outcome = run_controller(cfg, robot, bus, tp, req.pace, out, req.dry_run, network)
-        final_error = _final_error_m(network, bus, client) if client is not None else None
-        result = _result(cfg, tp, req, outcome, final_error)
-        if recorder is not None:
-            summary = result.to_json_dict()
-            summary["coin_xy_m"] = list(tp.coin_xy_m)
-            recorder.summary(outcome.cycles * cfg.control.period_ns, summary)
-            result.recorder_dropped = int(recorder.dropped)
-        return result
-    raise AssertionError("unreachable")  # pragma: no cover
+    return run_trial(
+        replace(req, coin_xy_m=coin_xy_m), config_path=config_path, prompt=prompt, sink=sink
+    )
 
 
 # --------------------------------------------------------------------------- CLI (seeker trial)

@@ -39,13 +39,14 @@ import sys
 import tempfile
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from enum import Enum
 from pathlib import Path
 from types import FrameType
-from typing import IO, Any
+from typing import IO, Any, Self
 
 from control.telemetry import LogLevel
 from drivers.config import SeekerConfig
@@ -612,7 +613,55 @@ def _check_options(
             )
 
 
-class McapRecorder:
+class _RecorderBase(ABC):
+    """What both writers share: the rare sink calls (one item each, handed to
+    :meth:`_side_item`), the state, the context manager and the file size."""
+
+    path: str
+    _state: RecorderState
+    _error: BaseException | None
+
+    @abstractmethod
+    def _side_item(self, item: tuple[Any, ...]) -> None:
+        """Hand one item to the writer, or drop and count it (never raises, never blocks)."""
+
+    def segments(self, ts_ns: int, phase: str, segments: list[dict[str, float]]) -> None:
+        self._side_item((_Kind.SEGMENTS, ts_ns, phase, segments))
+
+    def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
+        self._side_item((_Kind.EDGE, ts_ns, active, device_time_us, s_ref_m))
+
+    def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
+        self._side_item((_Kind.EVENT, ts_ns, level, text))
+
+    def summary(self, ts_ns: int, result: dict[str, object]) -> None:
+        self._side_item((_Kind.SUMMARY, ts_ns, result))
+
+    @property
+    def state(self) -> RecorderState:
+        return self._state
+
+    @property
+    def error(self) -> BaseException | None:
+        """Why the writer (thread or process) stopped, e.g. disk full, else None."""
+        return self._error
+
+    @abstractmethod
+    def close(self, timeout_s: float = 30.0) -> RecorderStats:
+        """Drain what is queued, finalise the file and return its figures. Idempotent."""
+
+    def _file_size(self) -> int:
+        """The file's size [bytes] (0 when it does not exist)."""
+        return Path(self.path).stat().st_size if Path(self.path).exists() else 0
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class McapRecorder(_RecorderBase):
     """A TelemetrySink that writes one MCAP file per trial (see the module docstring).
 
     Args:
@@ -721,23 +770,9 @@ class McapRecorder:
             )
         )
 
-    def segments(self, ts_ns: int, phase: str, segments: list[dict[str, float]]) -> None:
-        self._put((_Kind.SEGMENTS, ts_ns, phase, segments))
-
-    def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
-        self._put((_Kind.EDGE, ts_ns, active, device_time_us, s_ref_m))
-
-    def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
-        self._put((_Kind.EVENT, ts_ns, level, text))
-
-    def summary(self, ts_ns: int, result: dict[str, object]) -> None:
-        self._put((_Kind.SUMMARY, ts_ns, result))
+    _side_item = _put
 
     # ----------------------------------------------------------------- lifecycle
-
-    @property
-    def state(self) -> RecorderState:
-        return self._state
 
     def close(self, timeout_s: float = 30.0) -> RecorderStats:
         """Drain the queue, write the summary section and close the file. Idempotent.
@@ -753,19 +788,9 @@ class McapRecorder:
         if self._state is not RecorderState.CLOSED and self._switch:
             _restore_switch_interval()
         self._state = RecorderState.CLOSED
-        size = Path(self.path).stat().st_size if Path(self.path).exists() else 0
-        return RecorderStats(self.written, self.dropped, self.high_water, size, self.path)
-
-    def __enter__(self) -> McapRecorder:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    @property
-    def error(self) -> BaseException | None:
-        """An exception that stopped the writer thread (e.g. disk full), else None."""
-        return self._error
+        return RecorderStats(
+            self.written, self.dropped, self.high_water, self._file_size(), self.path
+        )
 
     # ----------------------------------------------------------------- writer thread
 
@@ -943,7 +968,7 @@ def _consumer_main(
             os.unlink(ring_path)
 
 
-class McapProcessRecorder:
+class McapProcessRecorder(_RecorderBase):
     """The same TelemetrySink and file as :class:`McapRecorder`, written by a child process.
 
     Each sink call packs a fixed-size record into a shared-memory ring (``struct.pack_into``:
@@ -1160,33 +1185,12 @@ class McapProcessRecorder:
         )
         self._commit()
 
-    def segments(self, ts_ns: int, phase: str, segments: list[dict[str, float]]) -> None:
-        self._side_item((_Kind.SEGMENTS, ts_ns, phase, segments))
-
-    def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
-        self._side_item((_Kind.EDGE, ts_ns, active, device_time_us, s_ref_m))
-
-    def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
-        self._side_item((_Kind.EVENT, ts_ns, level, text))
-
-    def summary(self, ts_ns: int, result: dict[str, object]) -> None:
-        self._side_item((_Kind.SUMMARY, ts_ns, result))
-
     # ----------------------------------------------------------------- lifecycle
-
-    @property
-    def state(self) -> RecorderState:
-        return self._state
 
     @property
     def written(self) -> int:
         """Messages written (known once closed)."""
         return self._written
-
-    @property
-    def error(self) -> BaseException | None:
-        """Why the writer process failed, else None."""
-        return self._error
 
     def close(self, timeout_s: float = 30.0) -> RecorderStats:
         """Let the writer process drain the ring and finalise the file. Idempotent, and safe
@@ -1212,20 +1216,15 @@ class McapProcessRecorder:
             else:
                 self._error = RuntimeError(str(self._done[1] if self._done else "timeout"))
             self._release()
-        size = Path(self.path).stat().st_size if Path(self.path).exists() else 0
-        return RecorderStats(self._written, self.dropped, self.high_water, size, self.path)
+        return RecorderStats(
+            self._written, self.dropped, self.high_water, self._file_size(), self.path
+        )
 
     def _release(self) -> None:
         with contextlib.suppress(BufferError, ValueError):
             self._mm.close()
         with contextlib.suppress(OSError):
             os.unlink(self._ring_path)
-
-    def __enter__(self) -> McapProcessRecorder:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 Recorder = McapRecorder | McapProcessRecorder

@@ -25,7 +25,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +39,7 @@ from control.trial import TrialPlan, prepare_trial, run_controller
 from drivers.bus import BusSpec, open_bus, socketcand_spec
 from drivers.config import SeekerConfig, load_config, validate
 from drivers.errors import BusError, ConfigError, DeviceError
-from drivers.robot import load_robot
+from drivers.robot import Robot, load_robot
 
 #: how long the embedded simulator may take to print its ready line [s]
 SIM_START_TIMEOUT_S = 60.0
@@ -57,6 +57,9 @@ class TrialRequest:
     sim_config_path: the embedded simulator's own TOML configuration (what the simulated
     hardware is: other identities, encoders, node ids); None = the trial's configuration
     file. Only with the embedded simulator (bus None).
+    coin_xy_m: an area (raster) trial with the coin at this point (x, y) [m]
+    (:func:`control.area_trial.prepare_area_trial`); policy and coin_s_m are then ignored and
+    the result's coin_s_m is the predicted detection arc length. None: a line trial.
     """
 
     policy: str
@@ -69,6 +72,7 @@ class TrialRequest:
     seed: int = 0
     sim_args: tuple[str, ...] = ()
     sim_config_path: str | None = None
+    coin_xy_m: tuple[float, float] | None = None
 
 
 @dataclass
@@ -309,9 +313,14 @@ class TeeSink:
         self.b.summary(ts_ns, result)
 
 
+#: spacing of the path points an area trial records for the 3D scene [m]
+SCENE_POINT_SPACING_M = 0.002
+
+
 def trial_meta(cfg: SeekerConfig, tp: TrialPlan, req: TrialRequest) -> dict[str, Any]:
-    """The recorder's metadata of a trial."""
-    return {
+    """The recorder's metadata of a trial; an area trial (req.coin_xy_m) records its raster
+    densely enough to show every pass and switch-back in Foxglove's 3D panel."""
+    meta: dict[str, Any] = {
         "policy": tp.policy,
         "coin_s_m": tp.coin_s_m,
         "coin_xy_m": list(tp.coin_xy_m),
@@ -322,6 +331,22 @@ def trial_meta(cfg: SeekerConfig, tp: TrialPlan, req: TrialRequest) -> dict[str,
         "predicted_total_time_s": tp.predicted_total_time_s,
         "profile": tp.profile.to_dict(),
     }
+    if req.coin_xy_m is not None:
+        n = max(101, int(tp.path.length_m / SCENE_POINT_SPACING_M) + 1)
+        meta["path_points_m"] = tp.path.points_m(n).tolist()
+        meta["path_kind"] = cfg.path.kind
+        meta["locate_error_bound_m"] = tp.locator.worst_error_m if tp.locator else 0.0
+    return meta
+
+
+def _plan(cfg: SeekerConfig, robot: Robot, req: TrialRequest) -> tuple[TrialPlan, TrialRequest]:
+    """The trial's plan, and the request with the area trial's policy and coin_s_m filled in."""
+    if req.coin_xy_m is None:
+        return prepare_trial(cfg, robot, req.policy, req.coin_s_m), req
+    from control.area_trial import prepare_area_trial
+
+    tp = prepare_area_trial(cfg, robot, req.coin_xy_m)
+    return tp, replace(req, coin_s_m=tp.coin_s_m, policy=tp.policy)
 
 
 def run_trial(
@@ -333,13 +358,14 @@ def run_trial(
 ) -> TrialResult:
     """Run one trial (see the module docstring). Raises TrialError/ConfigError for bad input
     before anything moves, BusError/DeviceError when the bus or a device fails bring-up.
-    ``sink``: an extra telemetry sink (tests, live views); with --out both receive it all."""
+    ``sink``: an extra telemetry sink (tests, live views); with --out both receive it all.
+    A request with coin_xy_m runs the area (raster) trial with the coin at that point."""
     cfg = validate(req.config)
     sim_cfg, sim_config_path = cfg, config_path
     if req.sim_config_path is not None:
         sim_cfg, sim_config_path = _sim_config(req), req.sim_config_path
     robot = load_robot(cfg)
-    tp = prepare_trial(cfg, robot, req.policy, req.coin_s_m)
+    tp, req = _plan(cfg, robot, req)
     with contextlib.ExitStack() as stack:
         spec = req.bus
         if spec is None:
@@ -378,7 +404,10 @@ def run_trial(
             final_error = _final_error_m(network, bus, client)
         result = _result(cfg, tp, req, outcome, final_error)
         if recorder is not None:
-            recorder.summary(outcome.cycles * cfg.control.period_ns, result.to_json_dict())
+            summary = result.to_json_dict()
+            if req.coin_xy_m is not None:
+                summary["coin_xy_m"] = list(tp.coin_xy_m)
+            recorder.summary(outcome.cycles * cfg.control.period_ns, summary)
             result.recorder_dropped = int(recorder.dropped)
         return result
     raise AssertionError("unreachable")  # pragma: no cover
