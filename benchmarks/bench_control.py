@@ -5,7 +5,10 @@ Runs trials against one simulator subprocess over the socketcand bus (the embedd
 - realtime: trials back to back until at least ``--realtime-s`` seconds of cycles (default
   10 s) have run; reports lateness p50/p99/p99.9/max and missed cycles over all cycles;
 - lockstep: the same trials, simulated seconds per wall second;
-- compute time per cycle (median, p99) in both pacings.
+- compute time per cycle (median, p99) in both pacings;
+- the machine's own floor: a bare loop with the controller's sleep-then-spin pacing and no
+  work, for as many cycles as the realtime trials ran, in the same run (what any 1 kHz
+  process gets from this OS, scheduler and virtual machine).
 
 Usage: ``.venv/bin/python benchmarks/bench_control.py [--realtime-s 10] [--json]``.
 """
@@ -43,6 +46,42 @@ def _machine() -> str:
     except OSError:
         pass
     return f"{cpu}, {os.cpu_count()} CPUs, Python {platform.python_version()}, {platform.system()}"
+
+
+def bare_timer(cycles: int, cfg: SeekerConfig) -> dict[str, float]:
+    """Lateness of absolute 1 kHz deadlines with the loop's pacing (sleep, then spin for the
+    last control.spin_ns) and no work: the floor the OS gives any realtime loop here."""
+    import gc
+
+    period_ns, spin_ns = cfg.control.period_ns, cfg.control.spin_ns
+    late = np.zeros(cycles, dtype=np.int64)
+    misses = 0
+    gc.freeze()
+    deadline = time.monotonic_ns() + period_ns
+    for k in range(cycles):
+        now = time.monotonic_ns()
+        if now < deadline - spin_ns:
+            time.sleep((deadline - spin_ns - now) / 1e9)
+        while time.monotonic_ns() < deadline:
+            pass
+        lateness = time.monotonic_ns() - deadline
+        if lateness > period_ns:  # re-anchor as the loop does
+            skipped = lateness // period_ns
+            misses += int(skipped)
+            deadline += skipped * period_ns
+            lateness -= skipped * period_ns
+        late[k] = lateness
+        deadline += period_ns
+    gc.unfreeze()
+    lat = late / 1e3
+    return {
+        "cycles": cycles,
+        "lateness_p50_us": float(np.median(lat)),
+        "lateness_p99_us": float(np.percentile(lat, 99)),
+        "lateness_p999_us": float(np.percentile(lat, 99.9)),
+        "lateness_max_us": float(np.max(lat)),
+        "missed_cycles": misses,
+    }
 
 
 def bench(realtime_s: float, rt_priority: int = 0) -> dict[str, object]:
@@ -110,6 +149,9 @@ def bench(realtime_s: float, rt_priority: int = 0) -> dict[str, object]:
             else:
                 entry["simulated_s_per_wall_s"] = cycles * cfg.control.period_ns / 1e9 / wall
             out[pace.value] = entry
+    rt = out["realtime"]
+    assert isinstance(rt, dict)
+    out["bare_timer"] = bare_timer(int(rt["cycles"]), cfg)
     return out
 
 
@@ -131,7 +173,7 @@ def main() -> int:
         print(json.dumps(res, indent=2))
         return 0
     print(f"machine: {res['machine']}  date: {res['date']}")
-    for pace in ("lockstep", "realtime"):
+    for pace in ("lockstep", "realtime", "bare_timer"):
         e = res[pace]
         assert isinstance(e, dict)
         print(

@@ -62,6 +62,10 @@ _K_EMCY = 4
 _K_HEARTBEAT = 5
 
 
+#: frames a realtime cycle takes in after its own without waiting (bounds the cycle's work)
+_MAX_DRAIN = 64
+
+
 def detect_latency_s(cfg: SeekerConfig) -> float:
     """Latency [s] from the sensor's physical crossing to the feedback sample the loop pairs
     its edge with: ``control.detect_latency_s``, or when that is negative (the default) the
@@ -441,9 +445,25 @@ class ControlLoop:
                 n_rx[hi] = target  # after the other drive's answer to this SYNC
             if self._quiet_prev and got[0] and got[1] and n_rx[0] < target and n_rx[0] == n_rx[1]:
                 n_rx[0] = n_rx[1] = target
+        if not lockstep:
+            # realtime: take in whatever else has already arrived, so that feedback never
+            # queues up behind a frame the count above misattributed (every frame waiting
+            # answers a SYNC already sent: the newest sample is the one to use)
+            for _ in range(_MAX_DRAIN):
+                try:
+                    msg = bus.recv(0.0)
+                except (can.CanError, OSError, ValueError):
+                    self.safety.trip(StopReason.BUS_ERROR, cycle)
+                    return False
+                if msg is None:
+                    break
+                self._handle(msg, cycle, ts_ns, time.monotonic_ns(), got)
         for i in range(2):
             if got[i] and n_rx[i] < target:
                 n_rx[i] = target  # frames were lost: the newest one is this SYNC's
+            elif n_rx[i] > target:
+                n_rx[i] = target  # more answers than SYNCs: the newest one is this SYNC's
+                self._sample_sync[i] = min(self._sample_sync[i], target)
         self._quiet_prev = not (got[0] or got[1])
         return n_rx[0] >= target and n_rx[1] >= target
 

@@ -354,10 +354,11 @@ class Simulator:
                 self._drop_rate = drop_rate
             if delay_s is not None:
                 self._delay_s = delay_s
-            try:
-                self._bus_faults(self._drop_rate, self._delay_s, 0.0)
-            except BusError:
-                return False
+            if drop_rate is not None or delay_s is not None:
+                try:
+                    self._bus_faults(self._drop_rate, self._delay_s, 0.0)
+                except BusError:
+                    return False
             if silence_ms:
                 # begins after the answer of the SDO write that asked for it (handle()), so
                 # that the answer is not the burst's first victim

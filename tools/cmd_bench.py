@@ -152,20 +152,24 @@ def bench_bus(quick: bool) -> list[Row]:
             f"{server_fps / control_fps:.1f} × the control traffic",
         ),
     ]
-    if hasattr(m, "run_load"):
-        flood_hz = 1_000_000 / 135  # 8-byte frames back to back at 1 Mbit/s
-        lr = m.run_load("control + flood at the bitrate", 5000 // k, flood_hz)
-        rows.append(
-            Row(
-                "bus",
-                "8 control clients + flood at the bitrate: longest control-frame wait",
-                lr.control_wait_us(),
-                "µs (bus clock)",
-                f"flood got {lr.flood_received / max(lr.flood_sent, 1):.2f} of its offer "
-                f"({lr.stats.throttled_total} throttled)",
-                f"{len(lr.bad)} control frames lost or reordered",
-            )
+    from drivers.budget import frame_bits
+    from drivers.config import SeekerConfig
+
+    # 8-byte frames back to back at the configured bitrate
+    flood_hz = SeekerConfig().bus.bitrate / frame_bits(8)
+    lr = m.run_load("control + flood at the bitrate", 5000 // k, flood_hz)
+    rows.append(
+        Row(
+            "bus",
+            "8 control clients + flood at the bitrate: longest control-frame wait",
+            lr.control_wait_us(),
+            "µs (bus clock)",
+            f"flood got {lr.flood_received / max(lr.flood_sent, 1):.2f} of its offer "
+            f"({lr.stats.throttled_total} throttled)",
+            f"{len(lr.bad)} control frames lost or reordered; server ran up to "
+            f"{lr.stats.max_release_late_us:.0f} µs late (host)",
         )
+    )
     return rows
 
 
@@ -200,7 +204,8 @@ def bench_sim(quick: bool) -> list[Row]:
 
 def bench_control(quick: bool) -> list[Row]:
     m = _module("bench_control")
-    res = m.bench(1.0 if quick else 5.0)
+    res = m.bench(1.0 if quick else 10.0)
+    bare = res["bare_timer"]
     rows = []
     for pace in ("lockstep", "realtime"):
         e = res[pace]
@@ -235,11 +240,26 @@ def bench_control(quick: bool) -> list[Row]:
                     "realtime: lateness of the SYNC deadline",
                     e["lateness_p50_us"],
                     "µs",
-                    f"p99 {e['lateness_p99_us']:.0f} µs, max {e['lateness_max_us']:.0f} µs; "
-                    f"missed {e['missed_cycles']}/{e['cycles']} cycles",
+                    f"p99 {e['lateness_p99_us']:.0f} µs, p99.9 {e['lateness_p999_us']:.0f} µs, "
+                    f"max {e['lateness_max_us']:.0f} µs; missed {e['missed_cycles']}/"
+                    f"{e['cycles']} cycles; p99 = "
+                    f"{e['lateness_p99_us'] / max(bare['lateness_p99_us'], 1e-3):.2f} × "
+                    "the bare timer's",
                     note,
                 )
             )
+    rows.append(
+        Row(
+            "controller",
+            "bare 1 kHz timer loop, no work (this machine's floor)",
+            bare["lateness_p50_us"],
+            "µs",
+            f"p99 {bare['lateness_p99_us']:.0f} µs, p99.9 {bare['lateness_p999_us']:.0f} µs, "
+            f"max {bare['lateness_max_us']:.0f} µs; missed {bare['missed_cycles']}/"
+            f"{bare['cycles']} cycles",
+            "same cycles as the realtime trials, same run",
+        )
+    )
     return rows
 
 
