@@ -20,7 +20,6 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-import selectors
 import signal
 import struct
 import subprocess
@@ -45,7 +44,7 @@ from drivers.config import SeekerConfig
 from drivers.sdo import eds_path
 from sim.sim_control import SimControlClient, TrueState
 from tools.mcap_read import McapContents, read_mcap
-from tools.trial_runner import TrialRequest, TrialResult, free_port, run_trial
+from tools.trial_runner import TrialRequest, TrialResult, free_port, run_trial, wait_for_line
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = SeekerConfig()
@@ -66,24 +65,10 @@ def _env() -> dict[str, str]:
 
 def _wait_line(proc: subprocess.Popen[str], words: tuple[str, ...], timeout_s: float) -> str:
     """Read proc's stdout until a line containing one of ``words``; fail on exit/timeout."""
-    assert proc.stdout is not None
-    sel = selectors.DefaultSelector()
-    sel.register(proc.stdout, selectors.EVENT_READ)
-    end = time.monotonic() + timeout_s
-    try:
-        while time.monotonic() < end:
-            if not sel.select(timeout=0.2):
-                if proc.poll() is not None:
-                    break
-                continue
-            line = proc.stdout.readline()
-            if not line:
-                break
-            if any(w in line for w in words):
-                return line
-    finally:
-        sel.close()
-    raise AssertionError(f"process {proc.args!r} printed none of {words} (exit {proc.poll()})")
+    line = wait_for_line(proc, words, timeout_s)
+    if line is None:
+        raise AssertionError(f"process {proc.args!r} printed none of {words} (exit {proc.poll()})")
+    return line
 
 
 class SimProcess:

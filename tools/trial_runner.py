@@ -216,11 +216,15 @@ def _drain(stream: Any) -> None:
             pass
 
 
-def _wait_ready(proc: subprocess.Popen[str], port: int, err_file: Any) -> None:
+def wait_for_line(
+    proc: subprocess.Popen[str], words: tuple[str, ...], timeout_s: float
+) -> str | None:
+    """Read proc's stdout until a line containing one of ``words`` and return it; None when
+    the process exits or closes its stdout first, or timeout_s passes."""
     assert proc.stdout is not None
     sel = selectors.DefaultSelector()
     sel.register(proc.stdout, selectors.EVENT_READ)
-    end = time.monotonic() + SIM_START_TIMEOUT_S
+    end = time.monotonic() + timeout_s
     try:
         while time.monotonic() < end:
             if not sel.select(timeout=0.2):
@@ -230,10 +234,16 @@ def _wait_ready(proc: subprocess.Popen[str], port: int, err_file: Any) -> None:
             line = proc.stdout.readline()
             if not line:
                 break
-            if "ready" in line.lower() or "listening on" in line:
-                return
+            if any(w in line for w in words):
+                return line
     finally:
         sel.close()
+    return None
+
+
+def _wait_ready(proc: subprocess.Popen[str], port: int, err_file: Any) -> None:
+    if wait_for_line(proc, ("listening on",), SIM_START_TIMEOUT_S) is not None:
+        return
     err = ""
     if proc.poll() is not None:
         err_file.seek(0)
