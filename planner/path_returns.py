@@ -22,11 +22,11 @@ from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
-from ruckig import InputParameter, OutputParameter, Result, Ruckig, Trajectory
+from ruckig import InputParameter, Ruckig, Trajectory
 
 from planner.errors import PlanningError
 from planner.paths import Path
-from planner.returns import PLANNED, RuckigReturn, StreamStatus, calculate_move, make_input
+from planner.returns import PLANNED, OnlineMove, RuckigReturn, calculate_move, make_input
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -148,7 +148,7 @@ class PathReturn:
         return self.along.max_position_m(s_m, v_mps, a_mps2, target_m)
 
 
-class StraightStreamer:
+class StraightStreamer(OnlineMove):
     """Online form of :class:`StraightReturn` for a cyclic loop with period period_s [s].
 
     Like :class:`~planner.returns.ReturnStreamer`, in two axes: everything allocated here,
@@ -156,17 +156,11 @@ class StraightStreamer:
     :attr:`status`), ``duration_s`` equals :meth:`StraightReturn.time_s` for the same state.
     """
 
+    __slots__ = ("limits",)
+
     def __init__(self, limits: StraightReturn, period_s: float) -> None:
-        if not (math.isfinite(period_s) and period_s > 0):
-            raise PlanningError(f"control period {period_s!r} s must be positive, e.g. 0.001")
         self.limits = limits
-        self.period_s = float(period_s)
-        self._otg = Ruckig(2, self.period_s)
-        self._inp = limits.axis_input()
-        self._out = OutputParameter(2)
-        self._traj = Trajectory(2)
-        self._done = True
-        self.status = StreamStatus.IDLE
+        super().__init__(limits.axis_input(), 2, period_s)
 
     def start(
         self,
@@ -176,45 +170,14 @@ class StraightStreamer:
         target_m: tuple[float, float],
     ) -> None:
         """Plan the move from the task-space state (x, y pairs) to rest at target_m [m]."""
-        values = (*p_m, *v_mps, *a_mps2, *target_m)
-        ok = all(math.isfinite(x) for x in values)
-        if ok:
-            self._otg.reset()
-            result = calculate_move(
-                self._otg,
-                self._inp,
-                self._traj,
-                list(p_m),
-                list(v_mps),
-                list(a_mps2),
-                list(target_m),
-            )
-            ok = result in PLANNED
-        self.status = StreamStatus.WORKING if ok else StreamStatus.ERROR
-        self._done = not ok
-
-    @property
-    def duration_s(self) -> float:
-        if self.status in (StreamStatus.IDLE, StreamStatus.ERROR):
-            return math.nan
-        return float(self._traj.duration)
+        self._plan(list(p_m), list(v_mps), list(a_mps2), list(target_m))
 
     def step(self, out_p: FloatArray, out_v: FloatArray, out_a: FloatArray) -> bool:
         """Write position, velocity, acceleration (x, y) one period later; True at the end."""
+        done = self._advance()
         inp = self._inp
-        if not self._done:
-            o = self._out
-            result = self._otg.update(inp, o)
-            if result == Result.Working or result == Result.Finished:
-                o.pass_to_input(inp)
-                if result == Result.Finished:
-                    self._done = True
-                    self.status = StreamStatus.FINISHED
-            else:
-                self._done = True
-                self.status = StreamStatus.ERROR
         p, v, a = inp.current_position, inp.current_velocity, inp.current_acceleration
         out_p[0], out_p[1] = p[0], p[1]
         out_v[0], out_v[1] = v[0], v[1]
         out_a[0], out_a[1] = a[0], a[1]
-        return self._done
+        return done

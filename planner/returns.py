@@ -253,7 +253,60 @@ class StreamStatus(IntEnum):
     ERROR = 3
 
 
-class ReturnStreamer:
+class OnlineMove:
+    """Ruckig's online move at a fixed period, for a cyclic loop: what the one-axis
+    :class:`ReturnStreamer` and the two-axis :class:`planner.path_returns.StraightStreamer`
+    share. Everything is allocated here, at configuration time; :meth:`_plan` (once per
+    detection) plans the move and :meth:`_advance` moves it one period on; neither raises,
+    errors end the move and show in :attr:`status`. The current state is in the input
+    parameter (``_inp.current_*``) after each advance; once finished or failed it holds."""
+
+    __slots__ = ("_done", "_inp", "_otg", "_out", "_traj", "period_s", "status")
+
+    def __init__(self, inp: InputParameter, dofs: int, period_s: float) -> None:
+        self.period_s = _positive("control period", period_s, "s", "0.001")
+        self._otg = Ruckig(dofs, self.period_s)
+        self._inp = inp
+        self._out = OutputParameter(dofs)
+        self._traj = Trajectory(dofs)
+        self._done = True
+        self.status = StreamStatus.IDLE
+
+    def _plan(
+        self, p_m: list[float], v_mps: list[float], a_mps2: list[float], target_m: list[float]
+    ) -> None:
+        ok = all(math.isfinite(x) for x in (*p_m, *v_mps, *a_mps2, *target_m))
+        if ok:
+            self._otg.reset()
+            result = calculate_move(self._otg, self._inp, self._traj, p_m, v_mps, a_mps2, target_m)
+            ok = result in PLANNED
+        self.status = StreamStatus.WORKING if ok else StreamStatus.ERROR
+        self._done = not ok
+
+    @property
+    def duration_s(self) -> float:
+        """Duration [s] of the planned move (nan before the first start or after an error)."""
+        if self.status in (StreamStatus.IDLE, StreamStatus.ERROR):
+            return math.nan
+        return float(self._traj.duration)
+
+    def _advance(self) -> bool:
+        """One period on (nothing once done); True once the move has ended (or failed)."""
+        if not self._done:
+            o = self._out
+            result = self._otg.update(self._inp, o)
+            if result == Result.Working or result == Result.Finished:
+                o.pass_to_input(self._inp)
+                if result == Result.Finished:
+                    self._done = True
+                    self.status = StreamStatus.FINISHED
+            else:
+                self._done = True
+                self.status = StreamStatus.ERROR
+        return self._done
+
+
+class ReturnStreamer(OnlineMove):
     """Online jerk-limited return for a cyclic loop with period period_s [s].
 
     Everything is allocated here, at configuration time. ``start`` (once per detection)
@@ -263,71 +316,29 @@ class ReturnStreamer:
     the call whose output reaches the target, after ceil(duration_s / period_s) calls.
     """
 
-    __slots__ = ("_done", "_inp", "_otg", "_out", "_traj", "limits", "period_s", "status")
+    __slots__ = ("limits",)
 
     def __init__(self, limits: RuckigReturn, period_s: float) -> None:
         self.limits = limits
-        self.period_s = _positive("control period", period_s, "s", "0.001")
-        self._otg = Ruckig(1, self.period_s)
-        self._inp = make_input(limits.speed_mps, limits.accel_mps2, limits.jerk_mps3)
-        self._out = OutputParameter(1)
-        self._traj = Trajectory(1)
-        self._done = True
-        self.status = StreamStatus.IDLE
+        super().__init__(
+            make_input(limits.speed_mps, limits.accel_mps2, limits.jerk_mps3), 1, period_s
+        )
 
     def start(self, s_m: float, v_mps: float, a_mps2: float, target_m: float) -> None:
         """Plan the return from (s [m], v [m/s], a [m/s²]) to rest at target_m [m]."""
-        ok = (
-            math.isfinite(s_m)
-            and math.isfinite(v_mps)
-            and math.isfinite(a_mps2)
-            and math.isfinite(target_m)
-        )
-        if ok:
-            self._otg.reset()
-            result = calculate_move(
-                self._otg, self._inp, self._traj, [s_m], [v_mps], [a_mps2], [target_m]
-            )
-            ok = result in PLANNED
-        self.status = StreamStatus.WORKING if ok else StreamStatus.ERROR
-        self._done = not ok
-
-    @property
-    def duration_s(self) -> float:
-        """Duration [s] of the planned return (nan before the first start or after an error)."""
-        if self.status in (StreamStatus.IDLE, StreamStatus.ERROR):
-            return math.nan
-        return float(self._traj.duration)
+        self._plan([s_m], [v_mps], [a_mps2], [target_m])
 
     def step(self, out: FloatArray) -> bool:
         """Write (s, v, a) one period later into out[0:3]; True once the target is reached.
 
         After the end (or an error) it holds the last state and returns True.
         """
+        done = self._advance()
         inp = self._inp
-        if self._done:
-            out[0] = inp.current_position[0]
-            out[1] = inp.current_velocity[0]
-            out[2] = inp.current_acceleration[0]
-            return True
-        o = self._out
-        result = self._otg.update(inp, o)
-        if result == Result.Working or result == Result.Finished:
-            out[0] = o.new_position[0]
-            out[1] = o.new_velocity[0]
-            out[2] = o.new_acceleration[0]
-            o.pass_to_input(inp)
-            if result == Result.Finished:
-                self._done = True
-                self.status = StreamStatus.FINISHED
-                return True
-            return False
-        self._done = True
-        self.status = StreamStatus.ERROR
         out[0] = inp.current_position[0]
         out[1] = inp.current_velocity[0]
         out[2] = inp.current_acceleration[0]
-        return True
+        return done
 
 
 def return_model(
