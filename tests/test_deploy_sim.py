@@ -159,13 +159,6 @@ def test_rated_torque_mismatch() -> None:
 def test_other_encoder_resolution() -> None:
     hw = with_drive(DEFAULT, 1, replace(DEFAULT.drives[1], encoder_counts_per_rev=1 << 17))
     report = run_probe(hw)
-    unknown = [f for f in report.findings if f.kind is FindingKind.ENCODER_RESOLUTION_UNKNOWN]
-    if unknown:
-        assert "nodes.elbow.encoder_counts_per_rev" in unknown[-1].message
-        pytest.skip(
-            "the simulated drive has no encoder resolution object 0x608F (sim/drive.py, "
-            "drivers/data/seeker_*.eds): probe can only report encoder-resolution-unknown"
-        )
     assert list(errors(report)) == [FindingKind.ENCODER_RESOLUTION_MISMATCH]
     assert "131072 counts/rev" in errors(report)[FindingKind.ENCODER_RESOLUTION_MISMATCH][0]
 

@@ -5,7 +5,6 @@ Skipped until the controller's trial runner and the embedded simulator are avail
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import signal
 import subprocess
@@ -26,20 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CFG = SeekerConfig()
 
 
-def _available() -> bool:
-    from tools.cli import COMMANDS
-
-    return importlib.util.find_spec("tools.trial_runner") is not None and {"sim", "trial"} <= set(
-        COMMANDS
-    )
-
-
-pytestmark = [
-    pytest.mark.slow,
-    pytest.mark.skipif(
-        not _available(), reason="needs tools.trial_runner and `seeker sim`/`seeker trial`"
-    ),
-]
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
@@ -90,8 +76,23 @@ def test_real_trial_events_edges_and_summary(trial: Any) -> None:
     assert times == sorted(times) and times[1] - times[0] == CFG.control.period_ns
 
 
+#: the interrupted trials: slower (A = 0.5 m/s², about 3.5 s of trial) so that a signal
+#: always lands mid-trial, and a feedback watchdog of 100 cycles so that the realtime trial
+#: rides out this shared machine's pauses (a bare 1 kHz timer here misses ~0.5 % of its
+#: deadlines, by up to 5 ms) instead of stopping before the kill
+SLOW_TOML = """
+[path]
+accel_mps2 = 0.5
+
+[control]
+watchdog_cycles = 100
+"""
+
+
 def _start_trial(path: Path, pace: str) -> subprocess.Popen[str]:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    config = path.with_suffix(".toml")
+    config.write_text(SLOW_TOML)
     cmd = [
         sys.executable,
         "-m",
@@ -103,6 +104,8 @@ def _start_trial(path: Path, pace: str) -> subprocess.Popen[str]:
         "0.45",
         "--pace",
         pace,
+        "--config",
+        str(config),
         "--out",
         str(path),
     ]
@@ -118,8 +121,6 @@ def _wait_for_cycles(path: Path, proc: subprocess.Popen[str], min_bytes: int) ->
             return
         time.sleep(0.01)
     err = proc.stderr.read() if proc.stderr and proc.poll() is not None else ""
-    if "watchdog" in err or "deadline" in err:
-        pytest.skip(f"the trial stopped before recording much (machine overloaded?): {err.strip()}")
     pytest.fail(f"the trial did not start recording (exit {proc.poll()}): {err}")
 
 
@@ -128,8 +129,7 @@ def test_sigint_mid_trial_leaves_a_complete_file(tmp_path: Path) -> None:
     proc = _start_trial(path, "lockstep")
     try:
         _wait_for_cycles(path, proc, 60_000)
-        if proc.poll() is not None:
-            pytest.skip("the trial ended before it could be interrupted")
+        assert proc.poll() is None, "the trial ended before it could be interrupted"
         proc.send_signal(signal.SIGINT)
         proc.wait(60)
     finally:
@@ -151,7 +151,7 @@ def test_sigkill_mid_trial_leaves_a_recoverable_file(tmp_path: Path) -> None:
         time.sleep(1.2)
         if proc.poll() is not None:
             err = proc.stderr.read() if proc.stderr else ""
-            pytest.skip(f"the realtime trial ended before it could be killed: {err.strip()[-200:]}")
+            pytest.fail(f"the realtime trial ended before it could be killed: {err.strip()[-300:]}")
         proc.kill()
         t_kill = time.monotonic()
         proc.wait()
@@ -160,9 +160,8 @@ def test_sigkill_mid_trial_leaves_a_recoverable_file(tmp_path: Path) -> None:
             proc.kill()
             proc.wait()
     c = read_mcap(path, recover=True)
-    if c.complete:  # the loop had stopped (e.g. watchdog on a loaded machine) before the kill
-        reasons = [m.data["result"].get("stop_reason") for m in c.topic("/trial/summary")]
-        pytest.skip(f"the trial had ended and finalised its file before the kill: {reasons}")
+    reasons = [m.data["result"].get("stop_reason") for m in c.topic("/trial/summary")]
+    assert not c.complete, f"the trial had ended and finalised its file before the kill: {reasons}"
     # nothing lost before the cut: the recorder numbers its messages 0, 1, 2, ...
     assert [m.sequence for m in c.messages] == list(range(len(c.messages)))
     times = [m.log_time_ns for m in c.topic("/joint_states")]

@@ -19,11 +19,7 @@ from tools.path_limits import arm_speed_limit
 @pytest.fixture(scope="module")
 def setup() -> tuple[SeekerConfig, Robot]:
     cfg = SeekerConfig()
-    try:
-        robot = load_robot(cfg)
-    except Exception as exc:  # the packaged URDF is another module's; say why we skip
-        pytest.skip(f"cannot load the configured arm ({exc}); arm limits need the URDF")
-    return cfg, robot
+    return cfg, load_robot(cfg)
 
 
 def _limits(cfg: SeekerConfig) -> tuple[tuple[float, float], tuple[float, float]]:
