@@ -699,8 +699,11 @@ class ControlLoop:
             if reason is not None:
                 break
         if reason is None:
-            reason = StopReason.TIMEOUT
-            safety.trip(reason, cycle, -1, float(cycle))
+            if safety.reason is not None:  # broke off mid-cycle: a send failed (bus error)
+                reason = safety.reason
+            else:
+                reason = StopReason.TIMEOUT
+                safety.trip(reason, cycle, -1, float(cycle))
         if safety.reason is None:
             safety.trip(reason, cycle, -1, 1.0 if false_detection else 0.0)
             safety.cycle_at_stop = (

@@ -1,13 +1,17 @@
-"""Feedback that arrives late must not make the realtime loop lag for the rest of the trial.
+"""The control loop against a scripted bus (two drives answering SYNCs, no simulator).
 
-A scripted bus answers every SYNC with both drives' TPDOs, the motion TPDO carrying the
-SYNC's number as its velocity (counts/s), so the loop's own feedback tells which SYNC's sample
-it used. Every tenth SYNC the shoulder's answer comes late, after the next SYNC. The loop
-counts the late frame as the answer to the next SYNC, and before the fix it then read every
-later shoulder frame one SYNC stale, one more SYNC per late frame (22 ms of stale feedback
-after a second of trial on the loaded simulator, and the arm went unstable while holding).
-Now the realtime cycle takes in what else has arrived and keeps the newest sample: the lag
-stays at most one SYNC, and at zero whenever no frame is late.
+Late feedback must not make the realtime loop lag for the rest of the trial. The scripted
+bus answers every SYNC with both drives' TPDOs, the motion TPDO carrying the SYNC's number
+as its velocity (counts/s), so the loop's own feedback tells which SYNC's sample it used.
+Every tenth SYNC the shoulder's answer comes late, after the next SYNC. The loop counts the
+late frame as the answer to the next SYNC, and before the fix it then read every later
+frame one SYNC stale, one more SYNC per late frame (22 ms of stale feedback after a second
+of trial on the loaded simulator, and the arm went unstable while holding). Now the
+realtime cycle takes in what else has arrived and keeps the newest sample: the lag stays at
+most one SYNC, and at zero whenever no frame is late.
+
+A bus that fails mid-trial (the simulator process killed) ends the trial as a bus error,
+whichever send notices it first.
 """
 
 from __future__ import annotations
@@ -19,8 +23,10 @@ from typing import Any
 
 import can
 import numpy as np
+import pytest
 
 from control.loop import Pacing
+from control.safety import StopReason
 from control.telemetry import NullSink
 from control.trial import build_loop, prepare_trial
 from drivers.cia402 import Obj
@@ -33,12 +39,19 @@ LATE_EVERY = 10
 SW_ENABLED = 0x0027
 
 
+class BusGone(can.CanError):
+    """What python-can raises when the other end of the bus is gone."""
+
+
 class ScriptedDrives(can.BusABC):
     """Two drives answering SYNCs; the shoulder's answer to every LATE_EVERY-th SYNC is held
     back and delivered just after the next SYNC, ahead of that SYNC's answers."""
 
-    def __init__(self, cfg: SeekerConfig, home_counts: tuple[int, int]) -> None:
+    def __init__(
+        self, cfg: SeekerConfig, home_counts: tuple[int, int], fail_after_syncs: int = 0
+    ) -> None:
         super().__init__(channel="scripted")
+        self.fail_after_syncs = fail_after_syncs
         self._is_shutdown = True
         self.cfg = cfg
         d0, d1 = cfg.drives
@@ -68,6 +81,8 @@ class ScriptedDrives(can.BusABC):
         )
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.fail_after_syncs and self.syncs >= self.fail_after_syncs:
+            raise BusGone("connection reset by peer")
         if msg.arbitration_id != self.cfg.control.sync_cob_id:
             return  # torques: a dry run sends zeros, nothing to answer
         self.syncs += 1
@@ -101,7 +116,7 @@ class VelocityLog(NullSink):
         self.dq.append((float(dq[0]), float(dq[1])))
 
 
-def test_late_shoulder_frames_never_leave_the_realtime_loop_behind() -> None:
+def _setup(fail_after_syncs: int = 0) -> tuple[SeekerConfig, Any, Any, ScriptedDrives]:
     base = SeekerConfig()
     cfg = replace(base, control=replace(base.control, max_trial_s=0.3, rt_priority=0))
     robot = load_robot(cfg)
@@ -112,7 +127,13 @@ def test_late_shoulder_frames_never_leave_the_realtime_loop_behind() -> None:
         round((q_home[i] - drives[i].offset_rad) / drives[i].direction * drives[i].counts_per_rad)
         for i in range(2)
     )
-    bus = ScriptedDrives(cfg, (home_counts[0], home_counts[1]))
+    bus = ScriptedDrives(cfg, (home_counts[0], home_counts[1]), fail_after_syncs)
+    return cfg, robot, tp, bus
+
+
+def test_late_shoulder_frames_never_leave_the_realtime_loop_behind() -> None:
+    cfg, robot, tp, bus = _setup()
+    drives = robot.drives
     log = VelocityLog()
     loop = build_loop(cfg, robot, bus, tp, Pacing.REALTIME, log, dry_run=True)
     outcome = loop.run()
@@ -132,3 +153,14 @@ def test_late_shoulder_frames_never_leave_the_realtime_loop_behind() -> None:
     # and the lag does not stay: after each late frame the loop is current again
     late_cycles = set(range(LATE_EVERY - 1, len(lag), LATE_EVERY))
     assert all(lag[c] == 0 for c in range(len(lag)) if c not in late_cycles)
+
+
+@pytest.mark.parametrize("pacing", [Pacing.LOCKSTEP, Pacing.REALTIME])
+def test_a_bus_that_fails_mid_trial_is_a_bus_error(pacing: Pacing) -> None:
+    """Every send fails after the 50th SYNC: the torques of that cycle, then the next SYNC,
+    where the loop breaks off (before the fix it then called the stop a timeout)."""
+    cfg, robot, tp, bus = _setup(fail_after_syncs=50)
+    loop = build_loop(cfg, robot, bus, tp, pacing, NullSink(), dry_run=True)
+    outcome = loop.run()
+    assert outcome.reason is StopReason.BUS_ERROR, outcome.message
+    assert outcome.message.startswith("bus error at t = "), outcome.message
