@@ -28,7 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from control.loop import Pacing
+from control.loop import Pacing, wait_for_deadline
 from drivers.config import SeekerConfig
 from tools.trial_runner import TrialRequest, embedded_simulator, run_trial
 
@@ -49,8 +49,9 @@ def _machine() -> str:
 
 
 def bare_timer(cycles: int, cfg: SeekerConfig) -> dict[str, float]:
-    """Lateness of absolute 1 kHz deadlines with the loop's pacing (sleep, then spin for the
-    last control.spin_ns) and no work: the floor the OS gives any realtime loop here."""
+    """Lateness of absolute 1 kHz deadlines with the loop's own pacing
+    (:func:`control.loop.wait_for_deadline`) and no work: the floor the OS gives any realtime
+    loop here."""
     import gc
 
     period_ns, spin_ns = cfg.control.period_ns, cfg.control.spin_ns
@@ -59,18 +60,8 @@ def bare_timer(cycles: int, cfg: SeekerConfig) -> dict[str, float]:
     gc.freeze()
     deadline = time.monotonic_ns() + period_ns
     for k in range(cycles):
-        now = time.monotonic_ns()
-        if now < deadline - spin_ns:
-            time.sleep((deadline - spin_ns - now) / 1e9)
-        while time.monotonic_ns() < deadline:
-            pass
-        lateness = time.monotonic_ns() - deadline
-        if lateness > period_ns:  # re-anchor as the loop does
-            skipped = lateness // period_ns
-            misses += int(skipped)
-            deadline += skipped * period_ns
-            lateness -= skipped * period_ns
-        late[k] = lateness
+        deadline, late[k], skipped = wait_for_deadline(deadline, spin_ns, period_ns)
+        misses += skipped
         deadline += period_ns
     gc.unfreeze()
     lat = late / 1e3

@@ -66,6 +66,25 @@ _K_HEARTBEAT = 5
 _MAX_DRAIN = 64
 
 
+def wait_for_deadline(deadline_ns: int, spin_ns: int, period_ns: int) -> tuple[int, int, int]:
+    """The realtime pacing: sleep until spin_ns before the absolute deadline [monotonic ns],
+    then spin to it. Returns (deadline, lateness, skipped): a loop that woke more than one
+    period late re-anchors on the latest deadline it missed (``skipped`` of them) instead of
+    bursting to catch up, and ``lateness`` [ns] is measured from that deadline."""
+    now = time.monotonic_ns()
+    if now < deadline_ns - spin_ns:
+        time.sleep((deadline_ns - spin_ns - now) / 1e9)
+    while time.monotonic_ns() < deadline_ns:
+        pass
+    lateness = time.monotonic_ns() - deadline_ns
+    skipped = 0
+    if lateness > period_ns:
+        skipped = lateness // period_ns
+        deadline_ns += skipped * period_ns
+        lateness -= skipped * period_ns
+    return deadline_ns, lateness, skipped
+
+
 def detect_latency_s(cfg: SeekerConfig) -> float:
     """Latency [s] from the sensor's physical crossing to the feedback sample the loop pairs
     its edge with: ``control.detect_latency_s``, or when that is negative (the default) the
@@ -513,6 +532,7 @@ class ControlLoop:
         period_ns = self.period_ns
         period_s = self.period_s
         lead_s = self._lead_s
+        spin_ns = self._spin_ns
         realtime = self.pacing is Pacing.REALTIME
         self._drain_stale()
         t0_ns = time.monotonic_ns() + period_ns
@@ -549,17 +569,8 @@ class ControlLoop:
             ts_ns = cycle * period_ns
             # 1. pacing
             if realtime:
-                now = time.monotonic_ns()
-                if now < deadline - self._spin_ns:
-                    time.sleep((deadline - self._spin_ns - now) / 1e9)
-                while time.monotonic_ns() < deadline:
-                    pass
-                lateness = time.monotonic_ns() - deadline
-                if lateness > period_ns:  # fell behind: re-anchor, count the missed deadlines
-                    skipped = lateness // period_ns
-                    misses += int(skipped)
-                    deadline += skipped * period_ns
-                    lateness -= skipped * period_ns
+                deadline, lateness, skipped = wait_for_deadline(deadline, spin_ns, period_ns)
+                misses += skipped  # fell behind: re-anchored, the missed deadlines counted
                 late[cycle] = lateness
             # 2. SYNC
             if not self._send(self._sync_msg, cycle, ts_ns):
