@@ -380,10 +380,11 @@ class ControlLoop:
                 # the simulator (like a drive sampling at SYNC) releases an edge before the
                 # motion TPDOs of the same SYNC: the edge belongs to the next motion sample
                 self._edge_sync = self._n_rx[0] + 1
-            self.sensor_on = on
-            self.sink.sensor_edge(
-                ts_ns, on, int(vals[self._sensor.time_pos]), float(self.reference.sva[0])
-            )
+            if on != self.sensor_on:  # an edge (the sensor repeats its frames: not again)
+                self.sensor_on = on
+                self.sink.sensor_edge(
+                    ts_ns, on, int(vals[self._sensor.time_pos]), float(self.reference.sva[0])
+                )
         elif kind == _K_EMCY:
             if len(data) != 8:
                 self.bad_frames += 1

@@ -150,6 +150,11 @@ class SensorConfig:
     switching_delay_s: float = 0.0005
     heartbeat_ms: int = 100
     tpdo_input: PdoConfig = PdoConfig(0x183, 255, ((0x6000, 1, 8), (0x2100, 0, 32)))
+    #: the simulated sensor sends its detection frame again, unchanged (same input and edge
+    #: time), at each of the next edge_repeats SYNCs after an edge, so that one lost frame does
+    #: not lose an edge (a frame learnt from a repeat is up to that many periods late); a real
+    #: device does the same with its TPDO event timer (0x1800:05). 0 = once.
+    edge_repeats: int = 2
 
 
 @dataclass(frozen=True)
@@ -449,6 +454,7 @@ def validate(cfg: SeekerConfig) -> SeekerConfig:
     )
     ids[s.node_id] = "sensor"
     _check(0 <= s.input_bit <= 7, "sensor.input_bit", s.input_bit, "0..7")
+    _check(0 <= s.edge_repeats <= 10, "sensor.edge_repeats", s.edge_repeats, "0..10")
     _check(
         0 < s.sensing_radius_m < 0.2, "sensor.sensing_radius_m", s.sensing_radius_m, "0 < r < 0.2 m"
     )

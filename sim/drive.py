@@ -22,8 +22,9 @@ Behaviour, per CiA 301/402 and as a real CST drive does it:
 - **Faults** (EMCY 0x080 + id, statusword fault bit, error code 0x603F): demand above 0x6072
   held longer than ``overtorque_fault_s`` (0x2310), |speed| above ``overspeed_rad_s``
   (0x8400), joint outside its limits (0xFF01), a commanded fault from the simulation-control
-  node (0x5000), communication loss: no SYNC and no master heartbeat for
-  ``comm_timeout_ms`` of wall clock while OPERATION ENABLED, or a heartbeat missed by the
+  node (0x5000), communication loss: no SYNC, no RPDO of its own and no master heartbeat for
+  ``comm_timeout_ms`` of wall clock while OPERATION ENABLED (the SYNC and RPDO deadline
+  monitoring of CiA 301), or a heartbeat missed by the
   heartbeat consumer 0x1016 (0x8130). A fault reset sends
   the EMCY "error reset" (0x0000). An RPDO of the wrong length is ignored and answered with
   EMCY 0x8210 (CiA 301), without a fault.
@@ -325,7 +326,8 @@ class SimDrive(SimNode):
         self.emergency(fault.emcy_code, fault.register_bits)
 
     def note_life_sign(self, wall_ns: int) -> None:
-        """A SYNC or a master heartbeat arrived (wall clock [ns])."""
+        """A SYNC or a master heartbeat arrived (wall clock [ns]); an RPDO is one too
+        (:meth:`on_rpdo`)."""
         self._last_life_ns = wall_ns
 
     def note_heartbeat(self, node_id: int, wall_ns: int) -> None:
@@ -367,6 +369,7 @@ class SimDrive(SimNode):
             self.rpdo_length_errors += 1
             self.emergency(int(EmcyCode.PDO_LENGTH), int(ErrorRegister.COMMUNICATION))
             return True
+        self._last_life_ns = self._wall()  # the master is there: RPDO deadline monitoring
         values = codec.layout.unpack(data)
         for (idx, _, _), value in zip(codec.mapping, values, strict=True):
             if idx == Obj.TARGET_TORQUE:

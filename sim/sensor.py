@@ -87,6 +87,7 @@ class InductiveSensor(SimNode):
         self._t_prev_ns = 0
         self._period_start_ns = 0
         self._pending: list[tuple[int, bool]] = []  # sorted by time
+        self._repeats_left = 0  # SYNCs at which the last edge's frame is sent again
         self.on_reset_application()
         #: every output edge (time [ns], state), for tests and the sim-control node
         self.edges: list[tuple[int, bool]] = []
@@ -99,6 +100,7 @@ class InductiveSensor(SimNode):
         self.last_edge_ns = 0
         self._d_prev = math.inf
         self._pending.clear()
+        self._repeats_left = 0
 
     def on_reset_communication(self) -> None:
         self.store_identity_and_pdos(((self.cfg.tpdo_input, False),))
@@ -189,6 +191,7 @@ class InductiveSensor(SimNode):
     def release_edges(self, now_ns: int) -> None:
         """Emit the output edges whose time has come (called at every SYNC, time now)."""
         pending = self._pending
+        sent = False
         while pending and pending[0][0] <= now_ns:
             t_ns, state = pending.pop(0)
             if state == self.output:
@@ -196,5 +199,14 @@ class InductiveSensor(SimNode):
             self.output = state
             self.last_edge_ns = t_ns
             self.edges.append((t_ns, state))
+            self._repeats_left = self.cfg.edge_repeats
             if self.operational:
                 self.send(self.codec.cob_id, self.codec.encode(state, t_ns // 1000))
+                sent = True
+        if not sent and self._repeats_left:
+            # the last edge's frame again, unchanged (cfg.edge_repeats)
+            self._repeats_left -= 1
+            if self.operational:
+                self.send(
+                    self.codec.cob_id, self.codec.encode(self.output, self.last_edge_ns // 1000)
+                )

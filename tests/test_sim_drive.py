@@ -209,6 +209,15 @@ def test_communication_loss_on_the_wall_clock_trips_with_emcy_8130() -> None:
     m.clock.now_ns += 100 * 1_000_000
     m.sim.tick()
     assert m.sim.drives[0].state is DriveState.OPERATION_ENABLED
+    # and so is an RPDO of the drive's own (a lost SYNC then does not count as silence), for
+    # that drive only
+    m.clock.now_ns += (CFG.drives[0].comm_timeout_ms - 50) * 1_000_000
+    m.frame(0x201, b"\x00\x00")
+    m.clock.now_ns += 100 * 1_000_000
+    m.sim.tick()
+    m.sim.tick()
+    assert [d.state for d in m.sim.drives] == [DriveState.OPERATION_ENABLED, DriveState.FAULT]
+    mark = m.mark()
     m.clock.now_ns += CFG.drives[0].comm_timeout_ms * 1_000_000
     m.sim.tick()
     m.sim.tick()

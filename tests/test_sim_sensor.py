@@ -34,11 +34,34 @@ def _spinning(coin_m: tuple[float, float], **kwargs: object) -> Master:
 
 
 def _edges(m: Master) -> list[tuple[bool, int]]:
-    out = []
+    """The edges the detection frames carry, each once (the sensor repeats every frame at the
+    next cfg.sensor.edge_repeats SYNCs; test_each_edge_frame_is_repeated_unchanged checks it)."""
+    out: list[tuple[bool, int]] = []
     for data in m.sent(CODEC.cob_id):
         det = CODEC.decode(data)
-        out.append((det.detected, det.time_us))
+        if not out or out[-1] != (det.detected, det.time_us):
+            out.append((det.detected, det.time_us))
     return out
+
+
+def test_each_edge_frame_is_repeated_unchanged_at_the_next_syncs() -> None:
+    coin = (R_M * math.cos(0.1), R_M * math.sin(0.1))
+    m = _spinning(coin)
+    frames_at: list[tuple[int, bytes]] = []
+    for k in range(1, 400):
+        mark = m.mark()
+        m.sync(1)
+        frames_at += [(k, data) for data in m.sent(CODEC.cob_id, mark)]
+    repeats = CFG.sensor.edge_repeats
+    assert repeats >= 1
+    assert len(frames_at) == 2 * (1 + repeats)  # rising and falling edge, each 1 + repeats
+    for first in (0, 1 + repeats):
+        k0, data0 = frames_at[first]
+        group = frames_at[first : first + 1 + repeats]
+        assert [k for k, _ in group] == list(range(k0, k0 + 1 + repeats))  # consecutive SYNCs
+        assert all(data == data0 for _, data in group)  # same input state and edge time
+    assert CODEC.decode(frames_at[0][1]).detected
+    assert not CODEC.decode(frames_at[1 + repeats][1]).detected
 
 
 def test_fires_within_one_period_of_the_analytic_crossing_and_releases_after_hysteresis() -> None:
