@@ -277,7 +277,10 @@ class BusServer:
         self._releasing = False  # _release_arbitrated is running (frames it triggers queue)
         self._drop_rate = 0.0
         self._delay_s = 0.0
+        # a silence burst: requested at _silence_from (monotonic s) for _silence_ms, it begins
+        # with the first frame sent after the request and then lasts until _silence_until
         self._silence_from = 0.0
+        self._silence_ms = 0.0
         self._silence_until = 0.0
         self._delayed: collections.deque[tuple[float, _Frame]] = collections.deque()
         # (port, id, extended, data, monotonic time of the send [s])
@@ -401,8 +404,9 @@ class BusServer:
         seed: int | None = None,
     ) -> None:
         """Inject wire faults: drop each frame with probability ``drop_rate`` (seeded RNG),
-        deliver every frame ``delay_s`` late, and drop everything for the next
-        ``silence_ms`` milliseconds (a burst of silence). Zeros switch a fault off."""
+        deliver every frame ``delay_s`` late, and drop everything for ``silence_ms``
+        milliseconds from the next frame sent (a burst of silence that hits traffic). Zeros
+        switch a fault off."""
         if not 0.0 <= drop_rate <= 1.0:
             raise BusError(f"drop_rate {drop_rate} must be within 0..1")
         if not 0.0 <= delay_s <= 10.0:
@@ -413,10 +417,11 @@ class BusServer:
             self._rng = random.Random(seed)
         self._drop_rate = drop_rate
         self._delay_s = delay_s
-        now = time.monotonic()
-        # frames already on their way (timestamped before now) are not part of the burst
-        self._silence_from = now
-        self._silence_until = now + silence_ms / 1e3 if silence_ms > 0 else 0.0
+        # the burst hits traffic: it begins with the first frame sent from now on (frames
+        # already on their way are not part of it), so an injected burst always loses frames
+        self._silence_from = time.monotonic()
+        self._silence_ms = silence_ms
+        self._silence_until = 0.0
 
     def attach_local(self, name: str) -> LocalPort:
         """A new in-process node on this bus (see :class:`LocalPort`)."""
@@ -684,12 +689,14 @@ class BusServer:
 
     def _dispatch(self, frame: _Frame) -> None:
         """A frame arrives on the wire: apply faults, then deliver (now or later)."""
+        if self._silence_ms and frame.timestamp_s >= self._silence_from:
+            self._silence_until = frame.timestamp_s + self._silence_ms / 1e3
+            self._silence_ms = 0.0
         if self._silence_until:
-            if frame.timestamp_s >= self._silence_until:
-                self._silence_until = 0.0
-            elif frame.timestamp_s >= self._silence_from:
+            if frame.timestamp_s < self._silence_until:
                 self._dropped += 1
                 return
+            self._silence_until = 0.0
         if self._drop_rate and self._rng.random() < self._drop_rate:
             self._dropped += 1
             return

@@ -563,6 +563,27 @@ def test_silence_and_delay() -> None:
             b.shutdown()
 
 
+def test_a_silence_burst_begins_with_the_next_frame() -> None:
+    """Requested while the bus is quiet for longer than the burst, it still hits the next
+    frame, and lasts silence_ms from there."""
+    with BusServer(port=0) as srv:
+        a, b = _socketcand(srv.port), _socketcand(srv.port)
+        try:
+            srv.set_faults(silence_ms=100)
+            time.sleep(0.3)  # longer than the burst, nothing sent
+            a.send(can.Message(arbitration_id=0x40, is_extended_id=False, data=b""))
+            a.send(can.Message(arbitration_id=0x41, is_extended_id=False, data=b""))
+            assert b.recv(0.05) is None  # both lost: the burst began with 0x40
+            time.sleep(0.15)
+            a.send(can.Message(arbitration_id=0x42, is_extended_id=False, data=b""))
+            m = b.recv(5)
+            assert m is not None and m.arbitration_id == 0x42
+            assert srv.stats().dropped_total == 2
+        finally:
+            a.shutdown()
+            b.shutdown()
+
+
 def test_stats_count_frame_bits() -> None:
     with BusServer(port=0, bitrate=500_000) as srv:
         a, b = _socketcand(srv.port), _socketcand(srv.port)
