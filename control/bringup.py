@@ -59,6 +59,7 @@ from drivers.cia402 import (
 )
 from drivers.config import DriveConfig, SeekerConfig
 from drivers.errors import BringUpError, DeviceError, IdentityMismatchError
+from drivers.link import link_failure
 from drivers.nmt import NmtCommand
 from drivers.pdo import PdoCodec
 from drivers.probe import FindingKind, check_nodes, refusals
@@ -101,6 +102,8 @@ class BringUp:
         self.nodes: dict[int, Device] = {}
         self.started = False
         self._shut = False
+        #: what failed when shutdown lost the bus (the drives may still be enabled), else None
+        self.shutdown_failure: str | None = None
         #: the sensor's logical state read at bring-up (a coin already under it)
         self.sensor_on_at_start = False
         d0, d1 = cfg.drives
@@ -330,6 +333,7 @@ class BringUp:
             self._nmt_all(NmtCommand.ENTER_PRE_OPERATIONAL)
             self._log("drives disabled (quick stop, disable voltage), NMT pre-operational")
         except (can.CanError, OSError, ValueError) as exc:
+            self.shutdown_failure = link_failure(self.bus) or str(exc)
             self._log(f"shutdown: bus error {exc}", LogLevel.ERROR)
 
     def _until_at_rest(self) -> None:

@@ -61,7 +61,7 @@ from control.safety import SafetyMonitor, StopReason
 from control.settle import SettleWindow
 from control.telemetry import CycleRecord, LogLevel, NullSink, TelemetrySink
 from drivers.config import SeekerConfig
-from drivers.link import link_failure
+from drivers.link import check_link
 from drivers.robot import Robot
 from drivers.units import DriveUnits
 
@@ -636,8 +636,8 @@ class ControlLoop:
             safety.cycle_at_stop = settle_start - start if settle_start >= 0 else cycle
         self.phase = LoopPhase.STOP
         message = safety.describe(self.period_ns)
-        failure = link_failure(self.bus)
-        if reason is StopReason.BUS_ERROR and failure:  # say what failed
+        failure = check_link(self.bus) if not reason.completed else None
+        if failure:  # say what failed (a watchdog, say, after the simulator was killed)
             message = f"{message}: {failure}"
         self.sink.event(
             cycle * self.period_ns,

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 import can
 import canopen
 import numpy as np
+import numpy.typing as npt
 
 from control.actuator import Actuator, TorqueActuator
 from control.bringup import BringUp
@@ -36,12 +37,13 @@ from control.plans import (
     search_profile,
 )
 from control.reference import ReferenceStreamer
-from control.safety import SafetyLimits, SafetyMonitor
+from control.safety import SafetyLimits, SafetyMonitor, StopReason
 from control.telemetry import LogLevel, NullSink, TelemetrySink
 from drivers.config import SeekerConfig
 from drivers.errors import TrialError
+from drivers.link import bus_failures
 from drivers.robot import Robot
-from planner.cost import total_time_s
+from planner.cost import expected_time_s, total_times_s
 from planner.errors import PlanningError
 from planner.localize import CoinLocator
 from planner.path_returns import PathReturn, StraightReturn, StraightStreamer
@@ -59,6 +61,8 @@ __all__ = [
     "build_loop",
     "path_box_m",
     "path_from_config",
+    "predicted_expected_time_s",
+    "predicted_total_times_s",
     "prepare_trial",
     "return_limits",
     "run_controller",
@@ -130,16 +134,52 @@ def under_sensor_at_start(
     return t_off + ret.time_s(s, v, a, coin_s_m), t_off
 
 
-def _predictions(
-    cfg: SeekerConfig, profile: Profile, ret: RuckigReturn, coin_s_m: float, total_s: float
-) -> tuple[float, float]:
-    """(total, detect) time [s] of the trial: the cost model's total and the rising edge's
-    time, or for a coin under the sensor at the start the falling edge's."""
+def predicted_total_times_s(
+    cfg: SeekerConfig, profile: Profile, coins_m: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
+    """The one model of a line trial's total time [s] for each coin position [m]: what the
+    trial predicts (``predicted_total_time_s``), the campaign's summary and the report's
+    table and Fig. 3b use. The cost model's detection plus the controller's Ruckig return
+    (cfg.ret) from the sensing offset (cfg.control.detect_offset_m) ahead, and for a coin
+    under the sensor at the start (within the offset of s = 0) the falling edge's time plus
+    the return to it (:func:`under_sensor_at_start`). PlanningError for a coin off the
+    interval."""
+    ret = return_limits(cfg)
+    z = np.atleast_1d(np.asarray(coins_m, dtype=float))
+    totals = np.array(total_times_s(profile, z, ret, cfg.control.detect_offset_m), dtype=float)
+    for i in np.flatnonzero(z < cfg.control.detect_offset_m):
+        under = under_sensor_at_start(cfg, profile, ret, float(z[i]))
+        if under is not None:
+            totals[i] = under[0]
+    return totals
+
+
+def predicted_expected_time_s(cfg: SeekerConfig, profile: Profile, nodes: int = 48) -> float:
+    """The expectation [s] of :func:`predicted_total_times_s` over a coin uniform on the search
+    interval: the cost model's expectation with the same return and offset, its first
+    offset's worth (a coin under the sensor at the start) taken by the falling edge."""
+    ret = return_limits(cfg)
+    r = cfg.control.detect_offset_m
+    expected = expected_time_s(profile, return_model=ret, sensor_radius_m=r)
+    if r <= 0.0:
+        return expected
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    z = 0.5 * r * (x + 1.0)
+    zero = np.zeros_like(z)
+    gap = predicted_total_times_s(cfg, profile, z) - ret.times_s(zero, zero, zero, z)
+    return expected + 0.5 * r * float(np.sum(w * gap)) / profile.length_m
+
+
+def _detect_time_s(
+    cfg: SeekerConfig, profile: Profile, ret: RuckigReturn, coin_s_m: float
+) -> float:
+    """The predicted detection time [s]: the rising edge's, or for a coin under the sensor at
+    the start the falling edge's."""
     under = under_sensor_at_start(cfg, profile, ret, coin_s_m)
     if under is not None:
-        return under
+        return under[1]
     detect_at = coin_s_m - cfg.control.detect_offset_m
-    return total_s, profile.time_at_position(detect_at) if detect_at > 0 else 0.0
+    return profile.time_at_position(detect_at) if detect_at > 0 else 0.0
 
 
 def prepare_trial(cfg: SeekerConfig, robot: Robot, policy: str, coin_s_m: float) -> TrialPlan:
@@ -220,18 +260,17 @@ def place_coin(cfg: SeekerConfig, base: TrialPlan, coin_s_m: float) -> TrialPlan
     assert isinstance(base.search, LinePlan)
     profile, ret = base.profile, base.returns
     try:
-        total = total_time_s(profile, coin_s_m, ret, base.search.offset_m)
+        predicted = float(predicted_total_times_s(cfg, profile, coin_s_m)[0])
     except PlanningError as exc:
         raise TrialError(f"cannot plan the trial: {exc}") from None
     p, t, k = np.zeros(2), np.zeros(2), np.zeros(2)
     base.path.eval(coin_s_m, p, t, k)
-    predicted, detect_time = _predictions(cfg, profile, ret, coin_s_m, total)
     return replace(
         base,
         coin_s_m=float(coin_s_m),
         coin_xy_m=(float(p[0]), float(p[1])),
         predicted_total_time_s=predicted,
-        predicted_detect_time_s=detect_time,
+        predicted_detect_time_s=_detect_time_s(cfg, profile, ret, coin_s_m),
     )
 
 
@@ -307,13 +346,22 @@ def run_controller(
     # realtime set-up (GC, memory locking) before the drives are enabled
     with loop.interruptible(), loop.realtime():
         try:
-            bring.start(enable=act.enables_drives, before_enable=before_enable)
+            with bus_failures(bus, "bring-up"):
+                bring.start(enable=act.enables_drives, before_enable=before_enable)
             loop.sensor_on = bring.sensor_on_at_start
             if loop.stop_requested:
                 raise KeyboardInterrupt
             outcome = loop.run()
         finally:
             bring.shutdown(quick_stop=True)
+    failure = bring.shutdown_failure
+    if failure is not None and failure not in outcome.message:  # said once, in the stop line
+        outcome = replace(
+            outcome,
+            reason=StopReason.BUS_ERROR if outcome.reason.completed else outcome.reason,
+            message=f"{outcome.message}; then the bus failed during shutdown (the drives may "
+            f"still be enabled): {failure}",
+        )
     end_ns = outcome.cycles * cfg.control.period_ns
     out_sink.event(end_ns, LogLevel.INFO, "drives disabled, NMT pre-operational")
     return outcome

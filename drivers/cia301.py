@@ -14,7 +14,9 @@
   TPDO1 = tpdo_input), as the CiA 301 predefined connection set numbers their COB-IDs.
 
 canopen's SDO client logs every timeout it aborts at ERROR level ("Transfer aborted by
-client ..."); seeker reports those failures itself, so :func:`connect_network` quiets it.
+client ..."), and its network logs "An error has caused receiving of messages to stop" before
+raising the notifier's error; seeker reports those failures itself, so :func:`connect_network`
+quiets them.
 """
 
 from __future__ import annotations
@@ -65,11 +67,18 @@ __all__ = [
 ]
 
 
+def _without_receive_stopped(record: logging.LogRecord) -> bool:
+    """Drop canopen's "An error has caused receiving of messages to stop": the error it
+    raises right after is reported by the command, in one line (a lost link, say)."""
+    return not str(record.msg).startswith("An error has caused receiving of messages to stop")
+
+
 def connect_network(bus: can.BusABC, cycle_s: float | None = None) -> canopen.Network:
     """A ``canopen.Network`` on the opened ``bus``, connected (canopen's notifier runs).
     ``cycle_s``: the notifier's receive cycle (default: by the kind of bus, see above)."""
     for name in ("canopen.sdo.client", "canopen.pdo.base"):
         logging.getLogger(name).setLevel(logging.CRITICAL)
+    logging.getLogger("canopen.network").addFilter(_without_receive_stopped)
     if cycle_s is None:
         synchronous = getattr(bus, "dispatches_synchronously", False)
         cycle_s = SYNCHRONOUS_NOTIFIER_CYCLE_S if synchronous else NOTIFIER_CYCLE_S

@@ -17,14 +17,18 @@ thread from printing a traceback: the command that owns the bus reports it in on
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import select
 import socket
 import threading
+from collections.abc import Iterator
 from typing import Any
 
 import can
 from can.interfaces.socketcand.socketcand import SocketCanDaemonBus
+
+from drivers.errors import BusError, DeviceError
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +48,39 @@ def link_failure(bus: object) -> str | None:
     None while its link is healthy (or the bus is not a socketcand link)."""
     failure = getattr(bus, "link_failure", None)
     return failure if isinstance(failure, str) else None
+
+
+def check_link(bus: object) -> str | None:
+    """:func:`link_failure`, after reading what is pending to see whether the server closed
+    the connection since the last read (the frames read are dropped: call it outside the
+    cycle, e.g. on a stop reason that may have a lost link behind it)."""
+    if isinstance(bus, CheckedSocketcandBus) and bus.link_failure is None:
+        with contextlib.suppress(can.CanError):  # LinkLost: the failure is recorded
+            for _ in range(_DRAIN_LIMIT):  # what arrived before a close hides the close
+                if bus.recv(0.0) is None:
+                    break
+    return link_failure(bus)
+
+
+#: frames check_link reads at most to reach a close behind them
+_DRAIN_LIMIT = 100_000
+
+
+@contextlib.contextmanager
+def bus_failures(bus: object, during: str) -> Iterator[None]:
+    """A bus that fails inside the block (python-can's ``CanError``, among them
+    :class:`LinkLost`, or an ``OSError``; or a device gone silent because its link is lost)
+    leaves it as one :class:`~drivers.errors.BusError` line naming what failed: "the bus
+    failed during bring-up: connection to the socketcand server 127.0.0.1:29536 closed"."""
+    try:
+        yield
+    except (can.CanError, OSError) as exc:
+        raise BusError(f"the bus failed during {during}: {link_failure(bus) or exc}") from None
+    except DeviceError:
+        failure = link_failure(bus)
+        if failure is None:
+            raise
+        raise BusError(f"the bus failed during {during}: {failure}") from None
 
 
 class CheckedSocketcandBus(SocketCanDaemonBus):

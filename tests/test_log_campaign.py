@@ -18,9 +18,9 @@ from typing import Any
 import pytest
 
 from control.telemetry import CycleRecord, LogLevel
+from control.trial import predicted_total_times_s
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
-from planner.cost import total_time_s
 from planner.policies import plan
 from tools.campaign import (
     CampaignError,
@@ -44,9 +44,9 @@ POLICIES = ("optimal", "bang-bang", "certainty-equivalence")
 def fake_trial(spec: TrialSpec) -> dict[str, Any]:
     """The model's total time plus N(0, NOISE_S) noise; records the reference as MCAP."""
     L, A = CFG.path.search_length_m, CFG.path.accel_mps2
-    ret, radius = model_for(CFG)
+    _, radius = model_for(CFG)
     prof = plan(spec.policy, L, A)
-    model_s = total_time_s(prof, spec.coin_s_m, ret, radius)
+    model_s = float(predicted_total_times_s(CFG, prof, spec.coin_s_m)[0])  # the trial's model
     rng = random.Random(spec.seed * 7 + len(spec.policy))
     measured = model_s + rng.gauss(0.0, NOISE_S)
     detect_s = prof.time_at_position(max(spec.coin_s_m - radius, 0.0))

@@ -41,7 +41,7 @@ from typing import Any
 from drivers.config import SeekerConfig, load_config
 from drivers.errors import ConfigError, SeekerError
 from tools import campaign_store as store
-from tools.campaign_exec import TrialDone, iter_dask, iter_inline, iter_pool
+from tools.campaign_exec import TrialDone, dask_client, iter_dask, iter_inline, iter_pool
 from tools.stats import mean_sem
 
 #: the paper's ratios to optimal with the ideal return (ERRATA: 1.146447 and √2)
@@ -367,15 +367,25 @@ def run_campaign(
         raise ConfigError("--workers", workers, "at least 1 worker process")
     kind, address = parse_executor(executor)
     cfg = cfg if cfg is not None else load_config(plan.config_path)
-    out = _prepare_dir(out_dir, plan)
+    _check_existing_plan(str(out_dir), plan)
+    # the scheduler is reached before anything is written: a refused campaign writes nothing
+    client = dask_client(address) if kind == "dask" else None
+    try:
+        out = _prepare_dir(out_dir, plan)
+    except BaseException:
+        if client is not None:
+            client.close()
+        raise
     specs = plan.specs(out)
     if wire:
         specs = [replace(s, wire=True) for s in specs]
     todo = [s for s in specs if not is_finished(s)]
     outcome = CampaignOutcome(planned=len(specs), skipped=len(specs) - len(todo), ran=0)
+    if client is not None and not todo:
+        client.close()
     if todo:
-        if kind == "dask":
-            it = iter_dask(run_fn, todo, address)
+        if client is not None:
+            it = iter_dask(run_fn, todo, client)
         elif workers == 1:
             it = iter_inline(run_fn, todo)
         else:
@@ -390,8 +400,9 @@ def run_campaign(
 
 
 def _prepare_dir(out_dir: str | Path, plan: CampaignPlan) -> str:
-    """Create DIR (a path or URL), refuse another campaign's, write campaign.json."""
+    """Refuse another campaign's DIR (a path or URL), create it, write campaign.json."""
     out = str(out_dir)
+    _check_existing_plan(out, plan)
     try:
         store.makedirs(out)
         for p in plan.policies:
@@ -401,7 +412,6 @@ def _prepare_dir(out_dir: str | Path, plan: CampaignPlan) -> str:
         raise ConfigError(
             "--out", out, f"a directory or fsspec URL we can create ({reason})"
         ) from None
-    _check_existing_plan(out, plan)
     _write_json_atomic(store.join(out, "campaign.json"), plan.to_json())
     return out
 
@@ -531,26 +541,27 @@ def summarise(
     """Per policy statistics of the found trials and the model's numbers (see module doc).
 
     For each policy: n_trials, n_found, mean_total_time_s and sem_total_time_s (over found
-    trials), model_expected_time_s (planner.cost.expected_time_s with the controller's return
-    model and sensing radius), model_mean_at_targets_s (the model's total time averaged over
-    the same coins), ratio_to_optimal (mean / optimal's mean) with ratio_sem (paired by coin
-    and repeat), model_ratio_to_optimal, ideal_ratio_to_optimal (ideal return, no radius: the
+    trials), model_expected_time_s (the expectation over a uniform coin of the trial's own
+    prediction, control.trial.predicted_expected_time_s), model_mean_at_targets_s (the trial's
+    own prediction, control.trial.predicted_total_times_s, averaged over the same coins),
+    ratio_to_optimal (mean / optimal's mean) with ratio_sem (paired by coin and repeat),
+    model_ratio_to_optimal, ideal_ratio_to_optimal (ideal return, no radius: the
     paper's numbers) and paper_ratio_to_optimal.
     """
     if plan.coins_xy_m:
         from tools.raster_report import summarise_area
 
         return summarise_area(rows, plan, cfg)
-    from control.trial import search_profile
-    from planner.cost import expected_time_s, total_times_s
+    from control.trial import predicted_expected_time_s, predicted_total_times_s, search_profile
+    from planner.cost import expected_time_s
 
-    ret, radius = model_for(cfg)
+    _, radius = model_for(cfg)
     found, counts = _found_by_policy(rows, plan)
     profiles = {p: search_profile(cfg, p) for p in plan.policies}
     model_expected: dict[str, float] = {}
     ideal_expected: dict[str, float] = {}
     for p, prof in profiles.items():
-        model_expected[p] = expected_time_s(prof, return_model=ret, sensor_radius_m=radius)
+        model_expected[p] = predicted_expected_time_s(cfg, prof)
         # the paper's J (ideal return, r = 0); none for a profile planned for a radius
         planned_r = prof.length_m - prof.search_end_m
         ideal_expected[p] = expected_time_s(prof) if planned_r <= 0.0 else math.nan
@@ -561,7 +572,7 @@ def summarise(
         coins = [z for _, z in found[p].values()]
         mean, sem = mean_sem(times)
         at_targets = (
-            float(sum(total_times_s(profiles[p], coins, ret, radius))) / len(coins)
+            float(sum(predicted_total_times_s(cfg, profiles[p], coins))) / len(coins)
             if coins
             else math.nan
         )

@@ -181,24 +181,31 @@ def _requeue(
 # --------------------------------------------------------------------------- dask
 
 
-def iter_dask(run_fn: RunFn, specs: list[TrialSpec], address: str) -> Iterator[TrialDone]:
-    """The trials as tasks of the Dask cluster at ``address`` (tcp://HOST:PORT)."""
+def dask_client(address: str) -> Any:
+    """A ``distributed.Client`` of the Dask scheduler at ``address`` (tcp://HOST:PORT);
+    CampaignError with the fix when the package is missing or nobody answers."""
     from tools.campaign import CampaignError
 
     try:
         from distributed import Client
-        from distributed import as_completed as dask_completed
     except ImportError:
         raise CampaignError(
             "the dask executor needs the 'distributed' package: pip install 'seeker[dask]'"
         ) from None
     try:
-        client = Client(address, timeout=10)
+        return Client(address, timeout=10)
     except OSError as exc:
         raise CampaignError(
             f"cannot reach the Dask scheduler at {address} ({exc}); "
             "start one with `dask scheduler` or use --executor local"
         ) from None
+
+
+def iter_dask(run_fn: RunFn, specs: list[TrialSpec], client: Any) -> Iterator[TrialDone]:
+    """The trials as tasks of the Dask cluster of ``client`` (:func:`dask_client`), which is
+    closed when the iteration ends."""
+    from distributed import as_completed as dask_completed
+
     run = uuid.uuid4().hex[:8]
     try:
         futures = {

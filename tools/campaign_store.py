@@ -32,6 +32,11 @@ def is_local(address: str) -> bool:
     return isinstance(_fs(address)[0], LocalFileSystem)
 
 
+def local_address(address: str) -> str:
+    """The path of ``address`` on its filesystem (``file:///a/b`` → ``/a/b``)."""
+    return _fs(address)[1]
+
+
 def join(base: str, *parts: str) -> str:
     """``base/parts...``: a plain path stays a plain path, a URL stays a URL."""
     if "://" not in base:

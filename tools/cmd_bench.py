@@ -481,14 +481,9 @@ def rewrite(path: Path, text: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from drivers.errors import ConfigError
+    from tools.outputs import check_output_file
 
-    out = Path(args.out)
-    if not out.parent.is_dir():
-        raise ConfigError(
-            "--out", args.out, f"a file in an existing directory ({out.parent} is not one)"
-        )
-    if out.suffix != ".md":
-        raise ConfigError("--out", args.out, "a Markdown file name ending in .md")
+    out = Path(check_output_file("--out", args.out, (".md",)))
     names = list(ADAPTERS)
     if args.only:
         names = [n.strip() for n in args.only.split(",") if n.strip()]

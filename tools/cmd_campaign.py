@@ -132,7 +132,9 @@ def _run(args: argparse.Namespace) -> int:
     from control.plans import line_plan, search_kind
     from drivers.config import load_config
     from tools.campaign import parse_executor, parse_policies, plan_campaign, run_campaign
+    from tools.outputs import check_output_dir
 
+    check_output_dir("--out", args.out)
     parse_executor(args.executor)
     run_fn = _live_run_fn(args)
     cfg = load_config(args.config)

@@ -106,7 +106,7 @@ def format_report(report: ProbeReport) -> str:
 def run(args: argparse.Namespace) -> int:
     from drivers.bus import open_bus
     from drivers.errors import BusError, ConfigError
-    from drivers.link import link_failure
+    from drivers.link import bus_failures, link_failure
     from drivers.probe import probe
     from tools.busopts import bus_spec_from_args, config_from_args
 
@@ -118,7 +118,10 @@ def run(args: argparse.Namespace) -> int:
     spec = bus_spec_from_args(args, cfg)
     bus = open_bus(spec)
     try:
-        report = probe(bus, cfg, write=args.write, timeout_s=args.sdo_timeout, listen_s=args.listen)
+        with bus_failures(bus, "the probe"):
+            report = probe(
+                bus, cfg, write=args.write, timeout_s=args.sdo_timeout, listen_s=args.listen
+            )
         failure = link_failure(bus)
     finally:
         bus.shutdown()

@@ -29,16 +29,28 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
+    from drivers.errors import ConfigError
+    from tools.outputs import local_path
     from tools.report import make_report
 
-    if Path(args.dir).is_file() or args.dir.endswith(".mcap"):
+    where = local_path(args.dir)  # a path or a file:// URL, as `seeker campaign --out` takes
+    if where is None:
+        raise ConfigError(
+            "DIR",
+            args.dir,
+            "a local directory or file:// URL (copy a remote campaign here first, e.g. "
+            "with fsspec's own tools)",
+        )
+    if where.is_file() or where.suffix == ".mcap":
         from tools.trial_report import make_trial_report
 
-        outcome = make_trial_report(args.dir)
+        if args.target is not None:
+            raise ConfigError(
+                "--target", args.target, "only for a campaign directory; drop it for a trial's file"
+            )
+        outcome = make_trial_report(where)
     else:
-        outcome = make_report(args.dir, target_index=args.target)
+        outcome = make_report(where, target_index=args.target)
     if outcome.incomplete:
         import sys
 

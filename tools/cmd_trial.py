@@ -116,6 +116,10 @@ def _text(d: dict[str, object]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from tools.outputs import check_output_file
+
+    if args.out is not None:
+        check_output_file("--out", args.out, (".mcap",))
     if args.live is None:
         return _run(args)
     import sys
@@ -177,8 +181,6 @@ def _run(args: argparse.Namespace) -> int:
         finally:
             signal.signal(signal.SIGINT, old)
 
-    if args.out and not args.out.endswith(".mcap"):
-        raise ConfigError("--out", args.out, "a file name ending in .mcap")
     req = TrialRequest(
         policy=args.policy,
         coin_s_m=args.coin,

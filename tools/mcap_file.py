@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import json
 from dataclasses import asdict
-from pathlib import Path
 from typing import IO, Any
 
 from drivers.config import SeekerConfig
@@ -22,7 +21,8 @@ from tools.mcap_fast import MessageAppender
 
 
 class McapTrialFile:
-    """Opening raises ConfigError naming ``--out`` when the file cannot be created."""
+    """Opening raises ConfigError naming ``--out`` when the file cannot be created, and the
+    OSError of the first write when its header cannot be written (a full disk)."""
 
     def __init__(
         self,
@@ -32,16 +32,25 @@ class McapTrialFile:
         chunk_size_bytes: int,
         compress: bool,
     ) -> None:
-        from mcap.writer import CompressionType, Writer
-
         self.path = path
         self.written = 0
         try:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
             self._stream: IO[bytes] = open(path, "wb")  # noqa: SIM115 (closed in finish/abort)
         except (OSError, ValueError) as exc:
             reason = getattr(exc, "strerror", None) or str(exc)
             raise ConfigError("--out", path, f"a writable file path ({reason})") from None
+        try:
+            self._start(cfg, meta, chunk_size_bytes, compress)
+        except Exception:  # a full disk at the first write: the caller records the error
+            self.abort()
+            raise
+
+    def _start(
+        self, cfg: SeekerConfig, meta: dict[str, Any], chunk_size_bytes: int, compress: bool
+    ) -> None:
+        """Header, metadata and channels, pushed to the OS at once (a full disk shows here)."""
+        from mcap.writer import CompressionType, Writer
+
         compression = CompressionType.NONE
         if compress:
             with contextlib.suppress(ImportError):

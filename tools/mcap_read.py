@@ -21,6 +21,9 @@ from typing import Any
 
 from drivers.errors import SeekerError
 
+#: the first bytes of every MCAP file
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
 
 class McapReadError(SeekerError):
     """An MCAP file is missing, truncated or corrupt, or a message does not decode."""
@@ -133,7 +136,7 @@ def _read_strict(path: str, out: McapContents) -> None:
                 raise McapReadError(
                     path,
                     "has no summary section (not finalised)",
-                    "the recording was interrupted; read it with recover=True",
+                    f"the recording was interrupted; `seeker report {path}` reports what is left",
                 )
             for cid, ch in summary.channels.items():
                 out.channels[cid] = _channel_info(ch, summary.schemas.get(ch.schema_id), path)
@@ -151,7 +154,7 @@ def _read_strict(path: str, out: McapContents) -> None:
         raise McapReadError(
             path,
             f"is truncated or corrupt ({type(exc).__name__}: {exc})",
-            "if the recording was killed, read what is left with recover=True",
+            f"if the recording was killed, `seeker report {path}` reports what is left",
         ) from None
 
 
@@ -210,6 +213,14 @@ def read_mcap(path: str | Path, *, recover: bool = False) -> McapContents:
     p = str(path)
     if not Path(p).is_file():
         raise McapReadError(p, "no such file")
+    with open(p, "rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+    if not recover and head != MCAP_MAGIC:
+        raise McapReadError(
+            p,
+            "is not an MCAP file (it does not start with the MCAP magic)",
+            "give a trial's file (seeker trial --out FILE.mcap) or a campaign directory",
+        )
     out = McapContents(path=p)
     try:
         if recover:

@@ -69,6 +69,9 @@ def plot_file(name: str) -> str:
     """The file --plot writes: a suffix matplotlib can write, or .png added."""
     from matplotlib.figure import Figure
 
+    from tools.outputs import check_output_file
+
+    check_output_file("--plot", name)
     suffix = Path(name).suffix.lower().lstrip(".")
     formats = Figure().canvas.get_supported_filetypes()
     if not suffix:

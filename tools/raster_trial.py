@@ -98,8 +98,6 @@ def dispatch(args: Any) -> int | None:
         coin = random_coins_m(pc.raster_origin_m, pc.raster_size_m, 1, seed)[0]
     pace = Pacing(args.pace or cfg.control.pace)
     bus = trial_bus(args, cfg)
-    if args.out and not args.out.endswith(".mcap"):
-        raise ConfigError("--out", args.out, "a file name ending in .mcap")
 
     def prompt(text: str) -> None:
         print(text, file=sys.stderr)

@@ -130,8 +130,10 @@ class McapRecorder:
     """A TelemetrySink that writes one MCAP file per trial (see the module docstring).
 
     Args:
-        path: the MCAP file to create (parent directories are created); None: no file (the
-            live view only).
+        path: the MCAP file to create (its directory must exist); None: no file (the live
+            view only). A file that cannot be opened raises ConfigError naming ``--out``; one
+            whose first write fails (a full disk) is recorded as :attr:`error`, as any later
+            write error.
         cfg: the setup (joint names, the arm model for the transforms, sensing radius).
         meta: trial description: "policy", "coin_s_m", "coin_xy_m" [x, y], "path_points_m"
             (polyline [[x, y], ...] drawn in the scene), "sensing_radius_m"; optional
@@ -184,11 +186,14 @@ class McapRecorder:
         self._live = live
         self._written = 0
         self._last_ts_ns = 0
-        self._file = (
-            McapTrialFile(self.path, cfg, dict(meta), chunk_size_bytes, compress)
-            if path is not None
-            else None
-        )
+        self._file: McapTrialFile | None = None
+        if path is not None:
+            try:
+                self._file = McapTrialFile(self.path, cfg, dict(meta), chunk_size_bytes, compress)
+            except ConfigError:
+                raise
+            except Exception as exc:  # the header could not be written: as any write error
+                self._error = exc
         self._enc = TrialEncoder(
             cfg,
             dict(meta),

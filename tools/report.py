@@ -7,8 +7,8 @@
 * ``fig3a_velocity_one_target.png``: measured (and reference) speed along the path against
   time for one coin, optimal against bang-bang, read from the trials' MCAP files (Fig. 3a);
 * ``fig3b_total_time_vs_target.png``: measured total time against coin position, every
-  policy, with the model's curves (planner.cost.total_times_s, the controller's return model
-  and detection offset) (Fig. 3b);
+  policy, with the model's curves (the trials' own prediction,
+  control.trial.predicted_total_times_s) (Fig. 3b);
 * ``results.md``: measured mean ± standard error against the model, and the ratios to optimal
   next to the paper's +15 % and +41 %.
 """
@@ -26,7 +26,6 @@ from tools.campaign import (
     CampaignPlan,
     load_plan,
     load_results,
-    model_for,
     summarise,
 )
 from tools.stats import mean_sem
@@ -101,11 +100,12 @@ def fig1_profiles(cfg: SeekerConfig, path: Path) -> Path:
     return path
 
 
-def _series(mcap_path: str) -> tuple[list[float], list[float], list[float], float | None]:
-    """(t [s], measured speed [m/s], reference speed [m/s], detection time [s] or None)."""
-    from tools.mcap_read import read_mcap
+def _series(mcap: Any) -> tuple[list[float], list[float], list[float], float | None]:
+    """(t [s], measured speed [m/s], reference speed [m/s], detection time [s] or None) of an
+    MCAP file's path, or of its contents already read (tools.mcap_read.McapContents)."""
+    from tools.mcap_read import McapContents, read_mcap
 
-    c = read_mcap(mcap_path)
+    c = mcap if isinstance(mcap, McapContents) else read_mcap(mcap)
     task = c.topic("/task")
     t = [m.log_time_ns * 1e-9 for m in task]
     v_act = [float(m.data["speed_act_mps"]) for m in task]
@@ -162,24 +162,38 @@ def fig3a_one_target(out_dir: Path, plan: CampaignPlan, index: int, path: Path) 
     return path
 
 
+def model_curve(
+    cfg: SeekerConfig, policy: str, coins_m: Any = ()
+) -> tuple[Any, Any]:
+    """(coin positions [m], total time [s]) of Fig. 3b's model curve of ``policy``: the trial's
+    own prediction (control.trial.predicted_total_times_s) on a grid over the interval, with
+    the campaign's coins and both sides of the falling-edge step at the sensing offset."""
+    import numpy as np
+
+    from control.trial import predicted_total_times_s, search_profile
+
+    L = cfg.path.search_length_m
+    r = cfg.control.detect_offset_m
+    step = [x for x in (r * (1 - 1e-9), r) if 0.0 < x <= L]
+    z = np.unique(np.concatenate([np.linspace(0.0, L, 201), step, np.asarray(coins_m, float)]))
+    return z, predicted_total_times_s(cfg, search_profile(cfg, policy), z)
+
+
 def fig3b_total_times(
     rows: list[tuple[Any, dict[str, Any]]], plan: CampaignPlan, cfg: SeekerConfig, path: Path
 ) -> Path:
     """Total time against coin position with the model's curves (paper Fig. 3b)."""
-    import numpy as np
 
     from control.trial import search_profile
     from planner.cost import total_times_s
 
     plt = _plt()
-    L = cfg.path.search_length_m
-    ret, radius = model_for(cfg)
-    z = np.linspace(0.0, L, 201)
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for p in plan.policies:
         prof = search_profile(cfg, p)
         color = COLORS.get(p, "k")
-        ax.plot(z, total_times_s(prof, z, ret, radius), color=color, lw=1.5, label=f"{p}: model")
+        z, model = model_curve(cfg, p, plan.targets_m)
+        ax.plot(z, model, color=color, lw=1.5, label=f"{p}: model")
         ax.plot(
             z,
             total_times_s(prof, z),
@@ -287,6 +301,14 @@ def make_report(out_dir: str | Path, *, target_index: int | None = None) -> Repo
             f"{out} has no finished trials yet; run `seeker campaign --out {out}` first"
         )
     if plan.coins_xy_m:
+        if target_index is not None:
+            from drivers.errors import ConfigError
+
+            raise ConfigError(
+                "--target",
+                target_index,
+                "only for a line campaign (Fig. 3a); drop it for a raster campaign",
+            )
         area = _area_report(out, plan, cfg, rows)
         area.incomplete = _incomplete(out, plan, len(rows))
         if area.incomplete and area.results_md is not None:

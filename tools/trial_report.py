@@ -8,11 +8,15 @@ and returns the summary table. A damaged file is refused (McapReadError names it
 
 from __future__ import annotations
 
+import contextlib
 from collections import Counter
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from tools.report import ReportOutcome, _plt, _series
+
+if TYPE_CHECKING:
+    from tools.mcap_read import McapContents
 
 
 def _row(result: dict[str, Any], key: str, unit: str = "", scale: float = 1.0) -> str:
@@ -22,9 +26,24 @@ def _row(result: dict[str, Any], key: str, unit: str = "", scale: float = 1.0) -
     return f"| {key} | {'-' if v is None else v}{unit if v is not None else ''} |"
 
 
-def _speed_figure(mcap_path: Path, title: str, path: Path) -> Path:
+def _xy(point: Any) -> str:
+    """(x, y) [m] rounded for people: "(-0.100, 0.450) m"; as given when it is not a pair."""
+    if isinstance(point, list | tuple) and len(point) == 2:
+        with contextlib.suppress(TypeError, ValueError):
+            return f"({float(point[0]):.3f}, {float(point[1]):.3f}) m"
+    return "-" if point is None else str(point)
+
+
+def _is_mcap(path: Path) -> bool:
+    from tools.mcap_read import MCAP_MAGIC
+
+    with open(path, "rb") as f:
+        return f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+
+
+def _speed_figure(contents: McapContents, title: str, path: Path) -> Path:
     plt = _plt()
-    t, v_act, v_ref, t_det = _series(str(mcap_path))
+    t, v_act, v_ref, t_det = _series(contents)
     fig, ax = plt.subplots(figsize=(7, 4.2))
     ax.plot(t, v_act, color="tab:red", lw=2, label="measured")
     ax.plot(t, v_ref, color="tab:red", lw=1, ls="--", alpha=0.7, label="reference (plan)")
@@ -44,20 +63,32 @@ def _speed_figure(mcap_path: Path, title: str, path: Path) -> Path:
 
 def make_trial_report(mcap_path: str | Path) -> ReportOutcome:
     """Write <name>_report/ beside the trial's MCAP file and return what was written."""
-    from tools.mcap_read import read_mcap
+    from tools.mcap_read import McapReadError, read_mcap
 
     src = Path(mcap_path)
-    contents = read_mcap(src)
+    incomplete = ""
+    try:
+        contents = read_mcap(src)
+    except McapReadError as exc:
+        if not _is_mcap(src):
+            raise
+        contents = read_mcap(src, recover=True)  # a killed recording: report what is left
+        if not contents.messages:
+            raise exc from None
+        incomplete = (
+            f"{src} is incomplete ({exc.problem}): the report shows the "
+            f"{len(contents.messages)} messages before the damage"
+        )
     summaries = contents.topic("/trial/summary")
     result: dict[str, Any] = dict(summaries[-1].data["result"]) if summaries else {}
     meta = contents.trial_meta()
     rep = src.with_name(f"{src.stem}_report")
     rep.mkdir(exist_ok=True)
-    out = ReportOutcome()
+    out = ReportOutcome(incomplete=incomplete)
     policy = result.get("policy", meta.get("policy", "?"))
-    coin = result.get("coin_xy_m") or meta.get("coin_xy_m")
+    coin = _xy(result.get("coin_xy_m") or meta.get("coin_xy_m"))
     title = f"{src.name}: {policy}, coin at {coin}"
-    out.figures.append(_speed_figure(src, title, rep / "speed.png"))
+    out.figures.append(_speed_figure(contents, title, rep / "speed.png"))
     lines = [f"Trial {src}: {policy}, coin at s = {meta.get('coin_s_m', '-')} m, xy {coin}", ""]
     lines += ["| field | value |", "|---|---|"]
     if not result:

@@ -47,6 +47,7 @@ from drivers.bus import BusSpec, open_bus, socketcand_spec
 from drivers.cia301 import connect_network, release_network, resume_network
 from drivers.config import SeekerConfig, load_config, validate
 from drivers.errors import BusError, ConfigError, DeviceError
+from drivers.link import bus_failures
 from drivers.robot import Robot, load_robot
 from sim.simulator import FrameLoss
 
@@ -420,12 +421,15 @@ def run_trial(
     tp, req = _plan(cfg, robot, req)
     with contextlib.ExitStack() as stack:
         bus = _open_trial_bus(stack, req, sim_cfg, sim_config_path)
+        # a bus lost at any point (the simulator killed) is one line, not a traceback
+        stack.enter_context(bus_failures(bus, "the trial"))
         network = connect_network(bus)  # the notifier's cycle by the kind of bus
         stack.callback(release_network, network)
         client = None
         before_enable = None
         if cfg.sim_control.node_id:
-            client = _stage_sim(cfg, network, tp)
+            with bus_failures(bus, "the simulator's staging (coin and arm placed)"):
+                client = _stage_sim(cfg, network, tp)
         elif prompt is not None:
             ask = prompt
 

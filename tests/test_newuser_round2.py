@@ -1,0 +1,319 @@
+"""Issue 28: tried as a new user would, round two. Every test runs the command as it is
+typed (``seeker ...`` in a subprocess) and checks the exit code and the one line (or the
+figure's data)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SEEKER = str(Path(sys.executable).with_name("seeker"))
+#: a small campaign with two coins under the sensor at the start (0.0132 and 0.0066 m,
+#: within the 15 mm sensing offset: found by the falling edge) and one far out (0.4732 m)
+SMALL = ["--targets", "3", "--seed", "316", "--policies", "optimal,bang-bang"]
+
+
+def seeker(
+    *argv: str, cwd: Path | None = None, timeout: float = 240
+) -> subprocess.CompletedProcess[str]:
+    """``seeker ARGV...`` as a user types it."""
+    return subprocess.run(
+        [SEEKER, *argv],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=cwd or ROOT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+
+
+def one_line(proc: subprocess.CompletedProcess[str], *needles: str) -> str:
+    """The stderr of a refused command: exactly one line, holding every needle, no traceback."""
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+    return lines[0]
+
+
+def tree(path: Path) -> list[str]:
+    return sorted(str(p.relative_to(path)) for p in path.rglob("*"))
+
+
+# --------------------------------------------------------------------------- item 1
+
+
+@pytest.fixture(scope="module")
+def small_campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("round2") / "c"
+    proc = seeker("campaign", *SMALL, "--workers", "1", "--no-progress", "--out", str(out))
+    assert proc.returncode in (0, 1), proc.stderr  # 1: a trial failed (its row is not used)
+    return out
+
+
+def _found_rows(out: Path) -> dict[str, list[dict[str, Any]]]:
+    rows: dict[str, list[dict[str, Any]]] = {}
+    for f in sorted(out.glob("*/t*.json")):
+        r = json.loads(f.read_text())
+        if r.get("found"):
+            rows.setdefault(str(r["policy"]), []).append(r)
+    return rows
+
+
+def test_report_model_is_the_mean_of_the_trials_own_predictions(small_campaign: Path) -> None:
+    proc = seeker("report", str(small_campaign))
+    assert proc.returncode == 0, proc.stderr
+    rows = _found_rows(small_campaign)
+    summary = json.loads((small_campaign / "summary.json").read_text())
+    under = [r for rs in rows.values() for r in rs if float(r["coin_s_m"]) < 0.015]
+    assert under, "the campaign must hold a coin under the sensor at the start"
+    table = {
+        cells[1].strip(): cells
+        for line in proc.stdout.splitlines()
+        if len(cells := line.split("|")) > 4
+    }
+    for policy, rs in rows.items():
+        mean_pred = float(np.mean([float(r["predicted_total_time_s"]) for r in rs]))
+        model = summary["policies"][policy]["model_mean_at_targets_s"]
+        assert abs(model - mean_pred) <= 1e-3, (policy, model, mean_pred)
+        assert abs(float(table[policy][4]) - mean_pred) <= 1.5e-3  # the table, 3 decimals
+
+
+def test_fig3b_model_curve_passes_through_every_trials_prediction(small_campaign: Path) -> None:
+    from drivers.config import load_config
+    from tools.campaign import load_plan
+    from tools.report import model_curve
+
+    plan = load_plan(small_campaign)
+    cfg = load_config(plan.config_path)
+    for policy, rs in _found_rows(small_campaign).items():
+        z, t = model_curve(cfg, policy, plan.targets_m)
+        for r in rs:
+            at = float(np.interp(float(r["coin_s_m"]), z, t))
+            assert abs(at - float(r["predicted_total_time_s"])) <= 5e-3, (policy, r["coin_s_m"])
+
+
+# --------------------------------------------------------------------------- item 3
+
+
+def test_a_recording_that_fails_at_its_first_write_is_one_line_and_exit_3(tmp_path: Path) -> None:
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full on this machine")
+    full = tmp_path / "full.mcap"
+    full.symlink_to("/dev/full")
+    proc = seeker("trial", "--twin", "--coin", "0.3", "--out", str(full))
+    assert proc.returncode == 3, proc.stderr
+    line = one_line(proc, "recording failed", str(full), "No space left on device")
+    assert line.startswith("seeker trial:")
+    assert "found    True" in proc.stdout  # the trial itself ran to the end
+
+
+# --------------------------------------------------------------------------- item 4
+
+
+def test_report_takes_the_file_url_a_campaign_takes(small_campaign: Path) -> None:
+    proc = seeker("report", small_campaign.as_uri())
+    assert proc.returncode == 0, proc.stderr
+    assert f"wrote {small_campaign / 'report' / 'results.md'}" in proc.stdout
+
+
+def test_report_refuses_a_remote_url_in_one_line() -> None:
+    proc = seeker("report", "memory://nowhere/c")
+    assert proc.returncode == 2
+    one_line(proc, "DIR", "memory://nowhere/c", "file://")
+
+
+# --------------------------------------------------------------------------- item 5
+
+
+@pytest.mark.parametrize(
+    ("argv", "option"),
+    [
+        (["trial", "--twin", "--coin", "0.3", "--out", "{missing}/x.mcap"], "--out"),
+        (["trial", "--twin", "--coin", "0.3", "--out", "{dir}"], "--out"),
+        (
+            ["trial", "--path", "raster", "--coin-xy", "-0.04,0.405", "--out", "{missing}/x.mcap"],
+            "--out",
+        ),
+        (["plan", "--plot", "{dir}"], "--plot"),
+        (["plan", "--plot", "{missing}/p.png"], "--plot"),
+        (["plan", "--path", "raster", "--plot", "{missing}/p.png"], "--plot"),
+        (["campaign", "--targets", "1", "--out", "{missing}/c"], "--out"),
+        (["campaign", "--targets", "1", "--out", "{file}"], "--out"),
+        (["bench", "--out", "{dir}"], "--out"),
+        (["bench", "--out", "{missing}/B.md"], "--out"),
+    ],
+)
+def test_output_options_refuse_missing_parents_and_directories(
+    tmp_path: Path, argv: Sequence[str], option: str
+) -> None:
+    d = tmp_path / "d"
+    d.mkdir()
+    f = tmp_path / "f.txt"
+    f.write_text("x")
+    missing = tmp_path / "nonexistent" / "dir"
+    values = {"missing": str(missing), "dir": str(d), "file": str(f)}
+    typed = [a.format(**values) for a in argv]
+    before = tree(tmp_path)
+    proc = seeker(*typed)
+    assert proc.returncode == 2, proc.stderr
+    one_line(proc, option)
+    assert tree(tmp_path) == before  # nothing created, nothing written beside
+    assert not (tmp_path / "nonexistent").exists()
+
+
+# --------------------------------------------------------------------------- item 6
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_a_campaign_refused_for_its_executor_writes_nothing(tmp_path: Path) -> None:
+    pytest.importorskip("distributed")
+    out = tmp_path / "c"
+    port = _free_port()  # nothing listens there
+    proc = seeker(
+        "campaign", "--executor", f"dask://127.0.0.1:{port}", "--targets", "2", "--out", str(out)
+    )
+    assert proc.returncode == 2, proc.stderr
+    one_line(proc, "Dask scheduler", f"127.0.0.1:{port}")
+    assert not out.exists()
+    assert tree(tmp_path) == []
+
+
+# --------------------------------------------------------------------------- items 12, 13
+
+
+def test_report_of_a_file_that_is_not_mcap_says_what_to_give(tmp_path: Path) -> None:
+    toml = tmp_path / "w.toml"
+    toml.write_text("[path]\n")
+    proc = seeker("report", str(toml))
+    assert proc.returncode == 2
+    line = one_line(proc, str(toml), "not an MCAP file", "seeker trial --out")
+    assert "recover=True" not in line
+
+
+def test_report_of_a_truncated_trial_reports_what_is_left(tmp_path: Path) -> None:
+    full = tmp_path / "t.mcap"
+    assert seeker("trial", "--twin", "--coin", "0.3", "--out", str(full)).returncode == 0
+    cut = tmp_path / "cut.mcap"
+    data = full.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    proc = seeker("report", str(cut))
+    assert proc.returncode == 0, proc.stderr
+    line = one_line(proc, str(cut), "incomplete")
+    assert "recover=True" not in line
+    assert (tmp_path / "cut_report" / "report.md").is_file()
+
+
+def test_report_target_on_a_trial_file_is_refused(tmp_path: Path) -> None:
+    out = tmp_path / "x.mcap"
+    assert seeker("trial", "--twin", "--coin", "0.3", "--out", str(out)).returncode == 0
+    proc = seeker("report", str(out), "--target", "99")
+    assert proc.returncode == 2
+    one_line(proc, "--target", "campaign directory")
+    assert not (tmp_path / "x_report").exists()
+
+
+# --------------------------------------------------------------------------- item 7
+
+
+def _is_sdo_to(msg: Any, node: int, index: int) -> bool:
+    d = bytes(msg.data)
+    return (
+        msg.arbitration_id == 0x600 + node and len(d) >= 3 and d[1:3] == index.to_bytes(2, "little")
+    )
+
+
+#: when the watcher kills the simulator: the first frame of each phase of a trial's life
+KILL_POINTS: dict[str, Any] = {
+    "staging": lambda m, n: m.arbitration_id == 0x600 + 0x7D,
+    "identification": lambda m, n: _is_sdo_to(m, 1, 0x1018),
+    "nmt-start": lambda m, n: m.arbitration_id == 0x000 and bytes(m.data[:1]) == b"\x01",
+    "enable": lambda m, n: m.arbitration_id == 0x301 or _is_sdo_to(m, 1, 0x6040),
+    "search": lambda m, n: m.arbitration_id == 0x080 and n["sync"] == 300,
+    "shutdown": lambda m, n: m.arbitration_id == 0x301 and bytes(m.data[:1]) == b"\x02",
+}
+
+
+@pytest.mark.parametrize("point", list(KILL_POINTS))
+def test_the_simulator_killed_at_any_point_of_a_trial_is_one_line(
+    point: str, tmp_path: Path
+) -> None:
+    import can
+
+    # a watchdog that a loaded machine's late frames never trip: the kill is the only fault
+    cfg = tmp_path / "patient.toml"
+    cfg.write_text("[control]\nwatchdog_cycles = 500\n")
+
+    sim = subprocess.Popen(
+        [SEEKER, "sim", "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+    )
+    trial = None
+    try:
+        assert sim.stdout is not None
+        ready = sim.stdout.readline()
+        port = int(ready.split("listening on 127.0.0.1:")[1].split()[0])
+        watch = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="vcan0")
+        trial = subprocess.Popen(
+            [
+                SEEKER,
+                "trial",
+                "--pace",
+                "realtime",
+                "-i",
+                "socketcand",
+                "--port",
+                str(port),
+                "--config",
+                str(cfg),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        seen = {"sync": 0}
+        hit = KILL_POINTS[point]
+        try:
+            while trial.poll() is None:
+                msg = watch.recv(0.5)
+                if msg is None:
+                    continue
+                seen["sync"] += msg.arbitration_id == 0x080
+                if hit(msg, seen):
+                    trial.send_signal(signal.SIGSTOP)  # hold the trial where it is
+                    seen["hit"] = 1
+                    break
+        finally:
+            sim.kill()
+            sim.wait()
+            trial.send_signal(signal.SIGCONT)  # and let it find the simulator gone
+            watch.shutdown()
+        out, err = trial.communicate(timeout=120)
+    finally:
+        sim.kill()
+        sim.wait()
+        if trial is not None and trial.poll() is None:
+            trial.kill()
+            trial.wait()
+    assert seen.get("hit"), f"the trial ended before {point}: {out} {err}"
+    assert "Traceback" not in err, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert f"connection to the socketcand server 127.0.0.1:{port}" in lines[0], lines[0]
+    assert trial.returncode in (1, 2), (trial.returncode, out, err)
