@@ -290,7 +290,7 @@ class LoadResult:
 
     @property
     def bad(self) -> list[str]:
-        """Same as faults (the name tools/cmd_bench.py reads)."""
+        """Same as faults (the name tools/cli/bench.py reads)."""
         return self.faults
 
 

@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from control.loop import Pacing, wait_for_deadline
 from drivers.config import SeekerConfig
-from tools.trial_runner import TrialRequest, embedded_simulator, run_trial
+from tools.trial.runner import TrialRequest, embedded_simulator, run_trial
 
 POLICIES = ("optimal", "bang-bang", "certainty-equivalence")
 COINS_M = (0.1, 0.25, 0.45)

@@ -39,8 +39,8 @@ import numpy as np  # noqa: E402
 
 from control.telemetry import CycleRecord, NullSink, TelemetrySink  # noqa: E402
 from drivers.config import SeekerConfig  # noqa: E402
-from tools.arm_frames import ArmFrames  # noqa: E402
-from tools.recorder import open_recorder  # noqa: E402
+from tools.foxglove.arm_frames import ArmFrames  # noqa: E402
+from tools.recording.recorder import open_recorder  # noqa: E402
 
 CFG = SeekerConfig()
 META: dict[str, Any] = {
@@ -155,8 +155,8 @@ def _sample_messages(n_cycles: int) -> list[tuple[str, int, bytes]]:
     """The encoded messages of n_cycles synthetic cycles, as the recorder's writer sees them."""
     import json
 
-    from tools.arm_frames import ArmFrames
-    from tools.trial_messages import TrialEncoder
+    from tools.foxglove.arm_frames import ArmFrames
+    from tools.recording.messages import TrialEncoder
 
     out: list[tuple[str, int, bytes]] = []
 
@@ -207,9 +207,9 @@ def mcap_writers(tmp: Path, n_cycles: int = 3000) -> dict[str, float]:
     import foxglove
     from foxglove.mcap import MCAPWriteOptions
 
-    from tools import foxglove_schemas as fx
-    from tools.live import LiveServer
-    from tools.mcap_file import McapTrialFile
+    from tools.foxglove import schemas as fx
+    from tools.foxglove.live import LiveServer
+    from tools.recording.mcap_file import McapTrialFile
 
     msgs = _sample_messages(n_cycles)
     res: dict[str, float] = {"messages": float(len(msgs))}
@@ -258,7 +258,7 @@ def mcap_writers(tmp: Path, n_cycles: int = 3000) -> dict[str, float]:
 
 def live_loop(tmp: Path, seconds: float) -> list[tuple[str, dict[str, float]]]:
     """The synthetic 1 kHz loop recording without and with the live server (interleaved)."""
-    from tools.live import LiveServer
+    from tools.foxglove.live import LiveServer
 
     runs = []
     for live in (False, True):
@@ -321,8 +321,8 @@ def live_trials(tmp: Path, repeats: int) -> dict[str, list[dict[str, Any]]]:
     """Realtime trials recording to MCAP, without and with ``--live`` (a viewer subscribed to
     every channel), interleaved: the controller's compute and lateness figures."""
     from control.loop import Pacing
-    from tools.live import serving
-    from tools.trial_runner import TrialRequest, free_port, run_trial
+    from tools.foxglove.live import serving
+    from tools.trial.runner import TrialRequest, free_port, run_trial
 
     out: dict[str, list[dict[str, Any]]] = {}
     for i in range(repeats):
@@ -352,7 +352,7 @@ def live_trials(tmp: Path, repeats: int) -> dict[str, list[dict[str, Any]]]:
 def real_trials(tmp: Path, repeats: int) -> dict[str, Any]:
     """Pairs of trials without and with recording, lockstep and realtime, interleaved."""
     from control.loop import Pacing
-    from tools.trial_runner import TrialRequest, run_trial
+    from tools.trial.runner import TrialRequest, run_trial
 
     out: dict[str, Any] = {}
     for pace in (Pacing.LOCKSTEP, Pacing.REALTIME):
@@ -379,7 +379,7 @@ def campaign_rates(tmp: Path, workers: int, n_targets: int) -> tuple[float, floa
     (trials per minute over the whole campaign, worker start-up included; steady-state
     trials per minute, from the first result of each worker to the last result, from the
     result files' times)."""
-    from tools.campaign import plan_campaign, run_campaign
+    from tools.campaign.run import plan_campaign, run_campaign
 
     plan = plan_campaign(
         ("optimal", "bang-bang", "certainty-equivalence"), n_targets, 1, 1, True, CFG

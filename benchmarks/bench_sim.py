@@ -13,7 +13,7 @@ Rows:
   socketcand client sends the two torque RPDOs and a SYNC, then waits for both drives'
   motion TPDOs of that SYNC before the next cycle. ``seeker sim`` runs in another process
   (its own interpreter), and, for comparison, embedded in the benchmark's process;
-- one whole lockstep trial on the in-process twin (tools/twin.py: bring-up, search, return,
+- one whole lockstep trial on the in-process twin (tools/trial/twin.py: bring-up, search, return,
   shutdown, the controller and the simulator in one thread): simulated seconds per wall
   second of its control loop, and of the whole trial (bring-up and shutdown included), as a
   campaign runs it (no mlockall); ``--profile`` prints where a twin trial's time goes.
@@ -168,7 +168,7 @@ def _twin_request(seed: int) -> Any:
     from dataclasses import replace
 
     from control.loop import Pacing
-    from tools.trial_runner import TrialRequest
+    from tools.trial.runner import TrialRequest
 
     cfg = replace(CFG, control=replace(CFG.control, lock_memory=False))  # as campaigns do
     return TrialRequest("optimal", 0.3, pace=Pacing.LOCKSTEP, config=cfg, twin=True, seed=seed)
@@ -179,7 +179,7 @@ def bench_twin_trial(repeats: int) -> tuple[float, float, float]:
     simulated s per wall s, whole-trial simulated s per wall s, whole-trial wall [s]."""
     import statistics
 
-    from tools.trial_runner import run_trial
+    from tools.trial.runner import run_trial
 
     run_trial(_twin_request(0))  # imports, caches
     loop, whole, walls = [], [], []
@@ -199,7 +199,7 @@ def profile_twin_trial(top: int = 30) -> None:
     import cProfile
     import pstats
 
-    from tools.trial_runner import run_trial
+    from tools.trial.runner import run_trial
 
     run_trial(_twin_request(0))
     prof = cProfile.Profile()

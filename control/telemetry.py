@@ -2,7 +2,7 @@
 
 The controller calls a :class:`TelemetrySink` from inside its cycle. Every method must return
 immediately (enqueue and go: never block, never raise); an implementation that cannot keep up
-drops and counts. ``tools.recorder.McapRecorder`` writes MCAP (and feeds the live view);
+drops and counts. ``tools.recording.recorder.McapRecorder`` writes MCAP (and feeds the live view);
 :class:`NullSink` discards.
 
 All timestamps are integer nanoseconds on the *bus clock*: the controller's SYNC count times

@@ -2,7 +2,7 @@
 
 1. a small campaign: the three policies (optimal, bang-bang, certainty equivalence) at
    coins on a grid over the search interval, each trial on its own in-process digital twin
-   (tools/twin.py: the simulator stepped inside the trial's process, the same frames and
+   (tools/trial/twin.py: the simulator stepped inside the trial's process, the same frames and
    results as over the wire), in long-lived worker processes (one per CPU by default), one
    MCAP file per trial; ``--wire`` runs every trial on a ``seeker sim`` subprocess over
    socketcand instead;
@@ -24,13 +24,13 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from drivers.config import SeekerConfig  # noqa: E402
-from tools.campaign import (  # noqa: E402
+from tools.campaign.run import (  # noqa: E402
     DEFAULT_POLICIES,
     default_workers,
     plan_campaign,
     run_campaign,
 )
-from tools.report import make_report  # noqa: E402
+from tools.report.campaign import make_report  # noqa: E402
 
 
 def main() -> int:

@@ -281,7 +281,7 @@ class BusServer:
 
     def pump(self) -> None:
         """Dispatch what local ports sent, in the caller's thread: the bus of an in-process
-        twin (tools.twin), a server that is never started (no sockets, no dispatch thread).
+        twin (tools.trial.twin), a server that is never started (no sockets, no dispatch thread).
         The same routing, fault injection and arbitration as the dispatch loop; call it from
         one thread at a time."""
         self._drain_inbox()

@@ -14,7 +14,7 @@ wall clock is read only for heartbeats and the communication-loss watchdog, neve
 physics. While SYNCs flow, heartbeats go with the bus clock alone, every node at the control
 loop's first RPDO and then every period of bus time (the wall clock takes over after
 ``SYNC_FLOW_NS`` without SYNC): a lockstep trial sends the same frames on every run, over
-the wire and in the in-process twin (tools/twin.py). :class:`FrameLoss` is a seeded
+the wire and in the in-process twin (tools/trial/twin.py). :class:`FrameLoss` is a seeded
 frame-loss fault of the bus model that starts at the first commanded torque, for the same
 reason.
 

@@ -52,8 +52,8 @@ from drivers.foreign import (
 from drivers.pdo import PdoCodec
 from drivers.robot import load_robot
 from sim.simulator import Simulator
-from tools.mcap_read import read_mcap
-from tools.recorder import open_recorder
+from tools.recording.mcap_read import read_mcap
+from tools.recording.recorder import open_recorder
 
 SW_ENABLED = 0x0027
 #: data of the injected error frames: as an EMCY it would be error code 0x1000 (a trip), as a
@@ -555,7 +555,7 @@ def test_a_whole_trial_on_a_virtual_bus_with_and_without_echo(echo: bool) -> Non
     python-can virtual bus: with receive_own_messages every frame the controller sends comes
     back to it, and none of them is taken for a foreign producer."""
     from drivers.bus import BusSpec
-    from tools.trial_runner import TrialRequest, run_trial
+    from tools.trial.runner import TrialRequest, run_trial
 
     channel = f"trial-{echo}-{time.monotonic_ns()}"
     sim = Simulator(SeekerConfig())
@@ -575,7 +575,7 @@ def test_a_foreign_sync_on_a_virtual_bus_stops_the_trial() -> None:
     """The same, with an echoing controller bus, and a third client sending SYNC every 2 ms
     from 0.3 s of bus time on: the trial stops on it, the drives end disabled."""
     from drivers.bus import BusSpec
-    from tools.trial_runner import TrialRequest, run_trial
+    from tools.trial.runner import TrialRequest, run_trial
 
     channel = f"foreign-{time.monotonic_ns()}"
     sim = Simulator(SeekerConfig())

@@ -28,7 +28,7 @@ import pytest
 from procs import children_of
 
 from drivers.config import SeekerConfig
-from tools.trial_runner import free_port
+from tools.trial.runner import free_port
 
 pytest.importorskip("distributed", reason="the dask extra is not installed")
 
@@ -146,12 +146,12 @@ def test_real_trials_on_a_real_cluster(cluster: Cluster, tmp_path: Path) -> None
     assert "signal only works in main thread" not in run.stdout + run.stderr
     mcaps = sorted(out.glob("*/*.mcap"))
     assert len(mcaps) == 4
-    from tools.mcap_read import read_mcap
+    from tools.recording.mcap_read import read_mcap
 
     for m in mcaps:  # written by the workers, complete
         assert read_mcap(m).topic("/trial/summary")
     # the same campaign in this process gives the same results, trial for trial
-    from tools.campaign import plan_campaign, run_campaign
+    from tools.campaign.run import plan_campaign, run_campaign
 
     cfg = SeekerConfig()
     local = tmp_path / "local"

@@ -1,4 +1,5 @@
-"""One statistics helper (tools.stats.mean_sem) for campaigns and reports, n = 1 decided once.
+"""One statistics helper (tools.campaign.stats.mean_sem) for campaigns and reports, n = 1
+decided once.
 
 The standard error of a single sample is undefined: NaN in Python, ``null`` in
 summary.json, "–" in the tables, no error bar in Fig. 3b; campaign and report agree.
@@ -12,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.stats import mean_sem
+from tools.campaign.stats import mean_sem
 
 
 def test_mean_sem() -> None:
@@ -28,8 +29,8 @@ def test_mean_sem() -> None:
 def test_campaign_and_report_agree_on_one_trial_per_policy(tmp_path: Path) -> None:
     from test_log_campaign import CFG, fake_trial
 
-    from tools.campaign import plan_campaign, run_campaign
-    from tools.report import make_report
+    from tools.campaign.run import plan_campaign, run_campaign
+    from tools.report.campaign import make_report
 
     plan = plan_campaign(("optimal", "bang-bang"), 1, 1, 2, True, CFG)
     out = run_campaign(plan, tmp_path, cfg=CFG, workers=1, run_fn=fake_trial, progress=False)

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from tools.cli import main
-from tools.trial_runner import free_port
+from tools.trial.runner import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -26,7 +26,7 @@ from drivers.config import SeekerConfig, load_config
 from drivers.errors import ConfigError
 from planner.cost import expected_time_s
 from planner.runout import runout_m
-from tools import argtypes as at
+from tools.cli import argtypes as at
 from tools.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -21,7 +21,7 @@ from drivers.bus import BusSpec, open_bus
 from drivers.config import SeekerConfig
 from drivers.errors import TrialError
 from sim.sim_control import SimControlClient
-from tools.trial_runner import TrialRequest, TrialResult, embedded_simulator, run_trial
+from tools.trial.runner import TrialRequest, TrialResult, embedded_simulator, run_trial
 
 ROOT = Path(__file__).resolve().parent.parent
 CFG = SeekerConfig()
@@ -286,7 +286,7 @@ def test_at_rest_with_the_sensor_on_but_off_the_coin_is_its_own_outcome(
 def test_ctrl_c_mid_trial_is_a_controlled_stop(
     sim_bus: BusSpec, tmp_path: Path, signum: signal.Signals
 ) -> None:
-    from tools.mcap_read import read_mcap
+    from tools.recording.mcap_read import read_mcap
 
     port = str(sim_bus.kwargs["port"])
     mcap = tmp_path / "interrupted.mcap"
@@ -342,7 +342,7 @@ def test_dry_run_sends_zero_torque_never_enables_and_records_what_it_would_comma
     sim_bus: BusSpec, tmp_path: Path
 ) -> None:
     from control.loop import DRY_RUN_NOTE
-    from tools.mcap_read import read_mcap
+    from tools.recording.mcap_read import read_mcap
 
     out = tmp_path / "dry.mcap"
     r, log = _with_log(
@@ -383,7 +383,7 @@ def test_dry_run_sends_zero_torque_never_enables_and_records_what_it_would_comma
 
 
 def test_recording_to_mcap(sim_bus: BusSpec, tmp_path: Path) -> None:
-    from tools.mcap_read import read_mcap
+    from tools.recording.mcap_read import read_mcap
 
     out = tmp_path / "trial.mcap"
     r = run_trial(

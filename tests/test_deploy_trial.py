@@ -24,7 +24,7 @@ from drivers.config import Identity, SeekerConfig, load_config
 from drivers.errors import DeviceError, IdentityMismatchError
 from drivers.probe import FindingKind, probe
 from sim.simulator import EmbeddedSimulator, run_embedded
-from tools.trial_runner import TrialRequest, TrialResult, run_trial
+from tools.trial.runner import TrialRequest, TrialResult, run_trial
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM_TOML = ROOT / "configs" / "sim.toml"

@@ -34,8 +34,8 @@ from test_faults_matrix import (
 from control.safety import StopReason
 from sim.bus_server import BusServer
 from tools.cli import main as cli_main
-from tools.mcap_read import McapReadError, read_mcap
-from tools.trial_runner import TrialRequest, run_trial
+from tools.recording.mcap_read import McapReadError, read_mcap
+from tools.trial.runner import TrialRequest, run_trial
 
 # --------------------------------------------------------------------------- the bus server
 
@@ -399,7 +399,7 @@ def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from test_log_campaign import CFG as CAMPAIGN_CFG
     from test_log_campaign import POLICIES, fake_trial
 
-    from tools.campaign import plan_campaign, run_campaign
+    from tools.campaign.run import plan_campaign, run_campaign
 
     out = tmp_path_factory.mktemp("faults_campaign")
     run_campaign(
@@ -498,7 +498,7 @@ def test_real_trial_file_read_back_after_truncation(
 
 
 def test_bench_rewrites_only_its_own_section(tmp_path: Path) -> None:
-    from tools.cmd_bench import SECTION_TITLE, Row, rewrite, table
+    from tools.cli.bench import SECTION_TITLE, Row, rewrite, table
 
     md = tmp_path / "BENCHMARKS.md"
     md.write_text("# Benchmarks\n\nIntro.\n\n## Bus\n\nbus figures\n\n## Planner\n\nplanner\n")

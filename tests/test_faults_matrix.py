@@ -43,8 +43,8 @@ from drivers.cia402 import DriveState, state_from_statusword
 from drivers.config import SeekerConfig
 from drivers.sdo import eds_path
 from sim.sim_control import SimControlClient, TrueState
-from tools.mcap_read import McapContents, read_mcap
-from tools.trial_runner import TrialRequest, TrialResult, free_port, run_trial, wait_for_line
+from tools.recording.mcap_read import McapContents, read_mcap
+from tools.trial.runner import TrialRequest, TrialResult, free_port, run_trial, wait_for_line
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = SeekerConfig()

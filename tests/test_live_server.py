@@ -1,5 +1,5 @@
-"""tools.live.LiveServer on its own: the SDK's server with our channels, a viewer that stops
-reading cannot block the publisher (the recorder's writer thread)."""
+"""tools.foxglove.live.LiveServer on its own: the SDK's server with our channels, a viewer
+that stops reading cannot block the publisher (the recorder's writer thread)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import time
 
 from websockets.sync.client import connect
 
-from tools import foxglove_schemas as fx
-from tools.live import LiveServer
+from tools.foxglove import schemas as fx
+from tools.foxglove.live import LiveServer
 
 
 def _subscribe_all(ws: object) -> int:

@@ -18,8 +18,8 @@ from test_live_trial import _connect
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection
 
-from tools import foxglove_schemas as fx
-from tools.trial_runner import free_port
+from tools.foxglove import schemas as fx
+from tools.trial.runner import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 SEEKER = str(Path(sys.executable).with_name("seeker"))

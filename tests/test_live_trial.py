@@ -17,9 +17,9 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
 from drivers.errors import ConfigError
-from tools.live import parse_address
-from tools.mcap_read import read_mcap
-from tools.trial_runner import free_port
+from tools.foxglove.live import parse_address
+from tools.recording.mcap_read import read_mcap
+from tools.trial.runner import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 SEEKER = str(Path(sys.executable).with_name("seeker"))

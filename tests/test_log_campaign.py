@@ -1,4 +1,4 @@
-"""tools.campaign / seeker campaign: planning, parallel execution, resume, summaries.
+"""tools.campaign.run / seeker campaign: planning, parallel execution, resume, summaries.
 
 The tests inject :func:`fake_trial` (the model plus seeded noise, with a small MCAP file
 written by the real recorder) so they run in seconds; tests/test_log_campaign_real.py runs
@@ -22,7 +22,7 @@ from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from planner.cost import total_time_s
 from planner.policies import plan
-from tools.campaign import (
+from tools.campaign.run import (
     CampaignError,
     TrialSpec,
     load_plan,
@@ -34,7 +34,7 @@ from tools.campaign import (
     run_campaign,
 )
 from tools.cli import main as cli_main
-from tools.recorder import open_recorder
+from tools.recording.recorder import open_recorder
 
 CFG = SeekerConfig()
 NOISE_S = 0.01

@@ -27,7 +27,7 @@ PAPER_RATIO = {"bang-bang": 1.146447, "certainty-equivalence": math.sqrt(2.0)}
 @pytest.mark.slow
 @pytest.mark.parametrize("setup", ["default", "ideal-like"])
 def test_real_campaign_ratios_are_consistent_with_the_model(setup: str, tmp_path: Path) -> None:
-    from tools.campaign import plan_campaign, run_campaign
+    from tools.campaign.run import plan_campaign, run_campaign
 
     cfg = SeekerConfig() if setup == "default" else load_config(IDEAL_LIKE)
     config_path = None if setup == "default" else str(IDEAL_LIKE)

@@ -1,6 +1,6 @@
 """The recorder's fast paths write the same bytes as the straightforward ones: CAN frames
-encoded as JSON text directly (tools.trial_messages.TrialEncoder with emit_raw) and MCAP
-messages appended with one struct.pack (tools.mcap_fast.MessageAppender)."""
+encoded as JSON text directly (tools.recording.messages.TrialEncoder with emit_raw) and MCAP
+messages appended with one struct.pack (tools.recording.mcap_fast.MessageAppender)."""
 
 from __future__ import annotations
 
@@ -15,9 +15,9 @@ from mcap.writer import CompressionType, Writer
 from drivers.can_errors import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG
 from drivers.config import SeekerConfig
 from planner.paths import fillet_polyline
-from tools.arm_frames import ArmFrames
-from tools.mcap_fast import MessageAppender
-from tools.trial_messages import TrialEncoder
+from tools.foxglove.arm_frames import ArmFrames
+from tools.recording.mcap_fast import MessageAppender
+from tools.recording.messages import TrialEncoder
 
 CFG = SeekerConfig()
 META: dict[str, Any] = {
@@ -75,7 +75,9 @@ def _write(fast: bool, messages: list[tuple[int, int, bytes]]) -> bytes:
         sid = w.register_schema(name, "jsonschema", b"{}")
         channels.append(w.register_channel(name, "json", sid))
     appender = MessageAppender(w)
-    assert appender.fast is True, "pyproject pins the mcap that tools/mcap_fast.py mirrors"
+    assert appender.fast is True, (
+        "pyproject pins the mcap that tools/recording/mcap_fast.py mirrors"
+    )
     for seq, (ch, ts, data) in enumerate(messages):
         if fast:
             appender.append(channels[ch], ts, data, seq)

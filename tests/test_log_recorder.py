@@ -1,4 +1,5 @@
-"""tools.recorder + tools.mcap_read: a trial's MCAP file, read back with the mcap reader."""
+"""tools.recording.recorder + tools.recording.mcap_read: a trial's MCAP file, read back with
+the mcap reader."""
 
 from __future__ import annotations
 
@@ -21,10 +22,10 @@ from drivers.config import SeekerConfig
 from drivers.errors import ConfigError, SeekerError
 from drivers.robot import load_robot
 from planner.paths import fillet_polyline
-from tools import foxglove_schemas as fx
-from tools.arm_frames import ArmFrames
-from tools.mcap_read import McapReadError, read_mcap
-from tools.recorder import RecorderState, open_recorder
+from tools.foxglove import schemas as fx
+from tools.foxglove.arm_frames import ArmFrames
+from tools.recording.mcap_read import McapReadError, read_mcap
+from tools.recording.recorder import RecorderState, open_recorder
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = SeekerConfig()
@@ -38,7 +39,7 @@ META: dict[str, Any] = {
 
 #: Conformance data: the "required" lists of Foxglove's published JSON schemas
 #: (foxglove-sdk schemas/jsonschema/{FrameTransforms,SceneUpdate,Log}.json), transcribed here
-#: independently of tools.foxglove_schemas.
+#: independently of tools.foxglove.schemas.
 OFFICIAL_REQUIRED: dict[str, dict[str, list[str]]] = {
     "foxglove.FrameTransforms": {
         "$": ["transforms"],
@@ -455,7 +456,7 @@ _CHILD = r"""
 import sys, time
 from drivers.config import SeekerConfig
 from control.telemetry import CycleRecord
-from tools.recorder import install_signal_finaliser, open_recorder
+from tools.recording.recorder import install_signal_finaliser, open_recorder
 meta = {"policy": "optimal", "coin_xy_m": [0.0, 0.45],
                     "path_points_m": [[-0.5, 0.45], [0.5, 0.45]], "sensing_radius_m": 0.015}
 rec = open_recorder(sys.argv[1], SeekerConfig(), meta)

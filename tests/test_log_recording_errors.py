@@ -20,11 +20,11 @@ import pytest
 from test_log_campaign import POLICIES, fake_trial
 from test_log_recorder import CFG, META, _cycle, _kin
 
-import tools.mcap_file
+import tools.recording.mcap_file
 from control.telemetry import LogLevel
-from tools.campaign import TrialSpec, plan_campaign, run_campaign
-from tools.mcap_read import read_mcap
-from tools.recorder import open_recorder
+from tools.campaign.run import TrialSpec, plan_campaign, run_campaign
+from tools.recording.mcap_read import read_mcap
+from tools.recording.recorder import open_recorder
 
 ROOT = Path(__file__).resolve().parents[1]
 SEEKER = str(Path(sys.executable).with_name("seeker"))
@@ -72,11 +72,11 @@ def _full_disk_open(limit: int) -> Callable[..., Any]:
 
 @contextlib.contextmanager
 def full_disk(limit: int) -> Iterator[None]:
-    tools.mcap_file.open = _full_disk_open(limit)  # type: ignore[attr-defined]
+    tools.recording.mcap_file.open = _full_disk_open(limit)  # type: ignore[attr-defined]
     try:
         yield
     finally:
-        del tools.mcap_file.open  # type: ignore[attr-defined]
+        del tools.recording.mcap_file.open  # type: ignore[attr-defined]
 
 
 def test_enospc_in_the_writer_is_kept_named_and_never_raised(tmp_path: Path) -> None:

@@ -1,4 +1,5 @@
-"""tools.report / seeker report: figures and the results table from a campaign directory."""
+"""tools.report.campaign / seeker report: figures and the results table from a campaign
+directory."""
 
 from __future__ import annotations
 
@@ -9,9 +10,9 @@ import pytest
 from test_log_campaign import CFG, POLICIES, fake_trial
 
 from planner.policies import plan
-from tools.campaign import load_plan, plan_campaign, run_campaign
+from tools.campaign.run import load_plan, plan_campaign, run_campaign
 from tools.cli import main as cli_main
-from tools.report import _series, make_report
+from tools.report.campaign import _series, make_report
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

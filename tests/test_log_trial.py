@@ -19,7 +19,7 @@ import pytest
 from test_log_recorder import OFFICIAL_REQUIRED, _objects_at
 
 from drivers.config import SeekerConfig
-from tools.mcap_read import read_mcap
+from tools.recording.mcap_read import read_mcap
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = SeekerConfig()
@@ -30,7 +30,7 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def trial(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
-    from tools.trial_runner import TrialRequest, run_trial
+    from tools.trial.runner import TrialRequest, run_trial
 
     path = tmp_path_factory.mktemp("trial") / "bang-bang.mcap"
     result = run_trial(TrialRequest("bang-bang", 0.3, config=CFG, out_path=str(path), seed=3))

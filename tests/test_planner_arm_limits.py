@@ -1,4 +1,4 @@
-"""Arm-dependent speed limit along a path (tools.path_limits): joint speeds and torques."""
+"""Arm-dependent speed limit along a path (control.path_limits): joint speeds and torques."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from control.path_limits import arm_speed_limit
 from drivers.config import SeekerConfig
 from drivers.robot import Robot, load_robot
 from planner.cost import expected_time_s
 from planner.optimizer import optimize
 from planner.paths import LinePath, raster
-from tools.path_limits import arm_speed_limit
 
 
 @pytest.fixture(scope="module")

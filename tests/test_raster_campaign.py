@@ -10,8 +10,8 @@ from pathlib import Path
 import pytest
 
 from drivers.config import load_config
-from tools.campaign import plan_campaign, run_campaign
-from tools.report import make_report
+from tools.campaign.run import plan_campaign, run_campaign
+from tools.report.campaign import make_report
 
 ROOT = Path(__file__).resolve().parent.parent
 RASTER_TOML = str(ROOT / "configs" / "raster.toml")

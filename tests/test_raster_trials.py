@@ -13,9 +13,9 @@ import pytest
 
 from control.area_trial import plan_area, random_coins_m
 from drivers.config import load_config
-from tools.mcap_read import read_mcap
-from tools.raster_trial import run_area_trial
-from tools.trial_runner import TrialRequest
+from tools.recording.mcap_read import read_mcap
+from tools.trial.raster import run_area_trial
+from tools.trial.runner import TrialRequest
 
 ROOT = Path(__file__).resolve().parent.parent
 RASTER_TOML = str(ROOT / "configs" / "raster.toml")

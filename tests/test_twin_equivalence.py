@@ -1,7 +1,7 @@
 """The in-process twin against the wire: the same trial result and the same CAN frames.
 
 For the same seed and coin, a lockstep trial on the twin (``TrialRequest.twin``,
-tools/twin.py) and over the wire (a ``seeker sim`` subprocess on socketcand, or the bus
+tools/trial/twin.py) and over the wire (a ``seeker sim`` subprocess on socketcand, or the bus
 server of ``sim.simulator.run_embedded`` for the seeded frame loss) must give the same
 result field for field and the same decoded CAN frame sequence in the MCAP (every frame the
 controller sent and received, with its bus-clock time stamp and direction): the three
@@ -25,8 +25,8 @@ from control.loop import Pacing
 from drivers.bus import socketcand_spec
 from drivers.config import SeekerConfig, load_config
 from sim.simulator import FrameLoss, run_embedded
-from tools.mcap_read import read_mcap
-from tools.trial_runner import TrialRequest, TrialResult, run_trial
+from tools.recording.mcap_read import read_mcap
+from tools.trial.runner import TrialRequest, TrialResult, run_trial
 
 ROOT = Path(__file__).resolve().parents[1]
 #: lockstep waits up to lockstep_partial_timeout_ms for the second drive's answer once the
@@ -110,7 +110,7 @@ def test_twin_equals_wire_for_each_policy(
 
 
 def test_twin_equals_wire_for_a_raster_trial(tmp_path: Path) -> None:
-    from tools.raster_trial import run_area_trial
+    from tools.trial.raster import run_area_trial
 
     path = ROOT / "configs" / "raster.toml"
     cfg = load_config(path)

@@ -23,8 +23,8 @@ from control.telemetry import CycleRecord, NullSink
 from control.trial import prepare_trial
 from drivers.config import SeekerConfig
 from drivers.robot import load_robot
-from tools.campaign import TrialSpec, plan_campaign, run_campaign, run_real_trial
-from tools.trial_runner import TrialRequest, plan_line_trial, run_trial
+from tools.campaign.run import TrialSpec, plan_campaign, run_campaign, run_real_trial
+from tools.trial.runner import TrialRequest, plan_line_trial, run_trial
 
 CFG = SeekerConfig()
 FIELDS = ("found", "detect_time_s", "total_time_s", "final_error_m", "cycles", "stop_reason")
@@ -128,7 +128,7 @@ def test_a_campaign_into_a_memory_url() -> None:
     names = {p.rsplit("/", 1)[-1] for p in fs.find("/seeker-test/campaign")}
     assert {"campaign.json", "summary.csv", "summary.json"} <= names
     assert {"t000_r00.mcap", "t001_r00.mcap", "t000_r00.json", "t001_r00.json"} <= names
-    from tools.mcap_read import read_mcap
+    from tools.recording.mcap_read import read_mcap
 
     local = Path(os.environ.get("TMPDIR", "/tmp")) / f"seeker-mem-{os.getpid()}.mcap"
     local.write_bytes(fs.cat_file("/seeker-test/campaign/optimal/t001_r00.mcap"))
@@ -148,7 +148,7 @@ def dying_trial(spec: TrialSpec) -> dict[str, Any]:
 
 
 def test_workers_that_keep_dying_end_the_campaign_with_a_clear_error(tmp_path: Path) -> None:
-    from tools.campaign import CampaignError
+    from tools.campaign.run import CampaignError
 
     plan = plan_campaign(("optimal",), 6, 1, 1, True, CFG)
     with pytest.raises(CampaignError, match="keep dying"):

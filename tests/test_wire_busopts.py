@@ -12,7 +12,7 @@ import pytest
 from drivers.bus import BusSpec, bus_spec_from_config, open_bus
 from drivers.config import BusConfig, SeekerConfig
 from drivers.errors import BusError, ConfigError
-from tools.busopts import add_bus_arguments, bus_spec_from_args
+from tools.cli.busopts import add_bus_arguments, bus_spec_from_args
 
 
 @pytest.fixture(autouse=True)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.trial_runner import free_port, wait_for_line
+from tools.trial.runner import free_port, wait_for_line
 
 ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow

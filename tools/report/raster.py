@@ -26,7 +26,7 @@ from drivers.config import SeekerConfig
 from planner.cost import expected_time_s
 from planner.optimizer import optimize
 from planner.profiles import Profile
-from tools.stats import mean_sem
+from tools.campaign.stats import mean_sem
 
 #: coins of the Monte Carlo comparison
 MC_COINS = 400

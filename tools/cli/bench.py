@@ -2,7 +2,7 @@
 
 The benchmarks (``benchmarks/bench_*.py``) each print their own figures in their own format;
 this command calls their measuring functions through one adapter per benchmark, each in a
-child process of its own (``python -m tools.cmd_bench CHILD``, so that a benchmark's
+child process of its own (``python -m tools.cli.bench CHILD``, so that a benchmark's
 processes, signal handlers and real-time settings never mix), and collects the figures as
 rows of (benchmark, figure, median, unit, ratio). It then rewrites the ``## All benchmarks``
 section at the top of BENCHMARKS.md (the per-benchmark sections below it are left alone)
@@ -30,7 +30,7 @@ from types import ModuleType
 
 HELP = "run every benchmark (planner, bus, sim, control, logging, campaign) into BENCHMARKS.md"
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 BENCH_DIR = ROOT / "benchmarks"
 SECTION_TITLE = "## All benchmarks (`seeker bench`)"
 #: wall-clock limit of one benchmark's child process [s]
@@ -411,7 +411,7 @@ def machine() -> str:
 
 def _run_child(name: str, quick: bool) -> tuple[list[Row], str]:
     """Run one adapter in a child process; (rows, error text or "")."""
-    cmd = [sys.executable, "-m", "tools.cmd_bench", name] + (["--quick"] if quick else [])
+    cmd = [sys.executable, "-m", "tools.cli.bench", name] + (["--quick"] if quick else [])
     env = dict(os.environ)
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
     try:

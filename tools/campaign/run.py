@@ -13,14 +13,14 @@ by default, ``wire=True`` for a ``seeker sim`` subprocess over socketcand), and 
                                    model's expected time, ratios to optimal (see summarise)
 
 DIR is a local directory or an fsspec URL (``file://``, ``s3://``, ``memory://`` ...:
-tools.campaign_store); each worker writes its trial's MCAP there itself and only the result
+tools.campaign.store); each worker writes its trial's MCAP there itself and only the result
 row travels back. A trial is finished when its result JSON exists; re-running the same
 command skips finished trials (resume after an interruption). Trials run in this process
 (one worker), in long-lived local worker processes, or on an existing Dask cluster
-(``executor="dask://HOST:PORT"``, needs the ``distributed`` extra): tools.campaign_exec.
+(``executor="dask://HOST:PORT"``, needs the ``distributed`` extra): tools.campaign.executors.
 
 The function that runs one trial is injectable (``run_fn``); the default,
-:func:`run_real_trial`, calls ``tools.trial_runner.run_trial``.
+:func:`run_real_trial`, calls ``tools.trial.runner.run_trial``.
 """
 
 from __future__ import annotations
@@ -40,9 +40,9 @@ from typing import Any
 
 from drivers.config import SeekerConfig, load_config
 from drivers.errors import ConfigError, SeekerError
-from tools import campaign_store as store
-from tools.campaign_exec import TrialDone, iter_dask, iter_inline, iter_pool
-from tools.stats import mean_sem
+from tools.campaign import store
+from tools.campaign.executors import TrialDone, iter_dask, iter_inline, iter_pool
+from tools.campaign.stats import mean_sem
 
 #: the paper's ratios to optimal with the ideal return (ERRATA: 1.146447 and √2)
 PAPER_RATIOS: dict[str, float] = {
@@ -134,7 +134,7 @@ def run_real_trial(spec: TrialSpec) -> dict[str, Any]:
     """Run one lockstep trial (on the twin, or over the wire with ``spec.wire``) and return
     its JSON result."""
     from control.loop import Pacing
-    from tools.trial_runner import TrialRequest, run_trial
+    from tools.trial.runner import TrialRequest, run_trial
 
     cfg = _config_of(spec)
     req = TrialRequest(
@@ -149,7 +149,7 @@ def run_real_trial(spec: TrialSpec) -> dict[str, Any]:
         twin=not spec.wire,
     )
     if spec.coin_xy_m is not None:
-        from tools.raster_trial import run_area_trial
+        from tools.trial.raster import run_area_trial
 
         result = run_area_trial(req, spec.coin_xy_m, config_path=spec.config_path)
         return {**result.to_json_dict(), "coin_xy_m": list(spec.coin_xy_m)}
@@ -360,7 +360,7 @@ def run_campaign(
     out_dir: a directory or an fsspec URL. workers: trials at once with the local executor
     (default: the CPU count; 1 runs them in this process). wire: each trial over the wire (a
     ``seeker sim`` subprocess) instead of the in-process twin. Ctrl-C or SIGTERM (as
-    KeyboardInterrupt, see tools.cmd_campaign) stop the campaign: the finished trials are
+    KeyboardInterrupt, see tools.cli.campaign) stop the campaign: the finished trials are
     kept and summarised, ``outcome.stopped`` is set, and a re-run resumes."""
     workers = default_workers() if workers is None else workers
     if workers < 1:
@@ -538,7 +538,7 @@ def summarise(
     paper's numbers) and paper_ratio_to_optimal.
     """
     if plan.coins_xy_m:
-        from tools.raster_report import summarise_area
+        from tools.report.raster import summarise_area
 
         return summarise_area(rows, plan, cfg)
     from control.trial import search_profile

@@ -9,8 +9,8 @@ import argparse
 import sys
 import time
 
-from tools import argtypes as at
-from tools.busopts import add_bus_arguments
+from tools.cli import argtypes as at
+from tools.cli.busopts import add_bus_arguments
 
 HELP = "show the frames on a CAN bus, decoded (NMT/SYNC/PDO/SDO/EMCY/heartbeat, CiA 402 units)"
 
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from drivers.decode import FrameDecoder
     from drivers.errors import ConfigError
     from drivers.link import link_failure
-    from tools.busopts import bus_spec_from_args, config_from_args
+    from tools.cli.busopts import bus_spec_from_args, config_from_args
 
     if args.count < 0:
         raise ConfigError("--count", args.count, "a number of frames >= 0 (0 = unlimited)")

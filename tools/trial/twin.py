@@ -73,7 +73,7 @@ class TwinBus(LocalBus):
     def __init__(self, port: LocalPort, pump: _Pump, channel: str, **kwargs: Any) -> None:
         super().__init__(port, channel=channel, **kwargs)
         self._pump = pump
-        self.channel_info = "in-process digital twin (tools.twin)"
+        self.channel_info = "in-process digital twin (tools.trial.twin)"
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         super().send(msg, timeout)

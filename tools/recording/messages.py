@@ -1,7 +1,7 @@
 """Telemetry items → the trial's channel messages (JSON-ready dicts), one place for both the
 MCAP file and the live view.
 
-Items are what :class:`tools.recorder.McapRecorder` queues from the cycle: a
+Items are what :class:`tools.recording.recorder.McapRecorder` queues from the cycle: a
 :class:`control.telemetry.CycleRecord`, a CAN frame as the plain tuple
 ``(ts_ns, arbitration_id, data, is_rx)`` (the cheapest thing to build 6 times a cycle), or one
 of the rare typed items below. :class:`TrialEncoder` runs on the writer side and hands each
@@ -23,8 +23,8 @@ from control.telemetry import CycleRecord, LogLevel
 from drivers.can_errors import split_flags
 from drivers.config import SeekerConfig
 from planner.paths import Path
-from tools.arm_frames import ArmFrames
-from tools.scene import Message, frame_transforms, scene_update, stamp
+from tools.foxglove.arm_frames import ArmFrames
+from tools.foxglove.scene import Message, frame_transforms, scene_update, stamp
 
 _JSON_BOOL = {False: "false", True: "true"}
 

@@ -71,7 +71,7 @@ class TrialRequest:
     coin_xy_m: an area (raster) trial with the coin at this point (x, y) [m]
     (:func:`control.area_trial.prepare_area_trial`); policy and coin_s_m are then ignored and
     the result's coin_s_m is the predicted detection arc length. None: a line trial.
-    twin: with no bus, run the simulator in this process and thread (:mod:`tools.twin`)
+    twin: with no bus, run the simulator in this process and thread (:mod:`tools.trial.twin`)
     instead of a ``seeker sim`` subprocess over socketcand: the same frames and result,
     several times faster, no process started. frame_loss: a seeded frame-loss fault of the
     twin from the first commanded torque (:class:`sim.simulator.FrameLoss`).
@@ -179,7 +179,7 @@ def embedded_simulator(
         cmd += ["--config", config_path]
     cmd += list(extra_args)
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parent.parent)
+    root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
     # stderr to a file (read only when the start fails); stdout is read for the ready line,
     # then drained by a thread so that the simulator can never block on a full pipe
@@ -439,11 +439,11 @@ def run_trial(
                 "real hardware needs an operator prompt: run it from `seeker trial`",
             )
         recorder = None
-        from tools.live import active as active_live_view
+        from tools.foxglove.live import active as active_live_view
 
         live = active_live_view()  # seeker trial/campaign --live
         if req.out_path or live is not None:
-            from tools.recorder import install_signal_finaliser, open_recorder
+            from tools.recording.recorder import install_signal_finaliser, open_recorder
 
             recorder = open_recorder(
                 req.out_path,
@@ -503,7 +503,7 @@ def _open_trial_bus(
             "frame_loss", req.frame_loss, "only with the twin (for the wire: run_embedded)"
         )
     if req.bus is None and req.twin:
-        from tools.twin import open_twin
+        from tools.trial.twin import open_twin
 
         if req.sim_args:
             raise ConfigError(

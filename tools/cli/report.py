@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from tools import argtypes as at
+from tools.cli import argtypes as at
 
 HELP = (
     "figures (paper Fig. 1, 3a, 3b) and results table of a campaign directory, or one trial's MCAP"
@@ -31,10 +31,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from tools.report import make_report
+    from tools.report.campaign import make_report
 
     if Path(args.dir).is_file() or args.dir.endswith(".mcap"):
-        from tools.trial_report import make_trial_report
+        from tools.report.trial import make_trial_report
 
         outcome = make_trial_report(args.dir)
     else:

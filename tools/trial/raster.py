@@ -1,6 +1,6 @@
 """A raster trial end to end: coin at a point of the rectangle, simulator, controller, MCAP.
 
-:func:`run_area_trial` is :func:`tools.trial_runner.run_trial` for a coin at (x, y) [m]
+:func:`run_area_trial` is :func:`tools.trial.runner.run_trial` for a coin at (x, y) [m]
 (``TrialRequest.coin_xy_m``, planned by :func:`control.area_trial.prepare_area_trial`); the
 same code stages the simulator, records (the raster densely, to show every pass and
 switch-back in Foxglove's 3D panel), runs the controller and builds the result. This module
@@ -15,8 +15,8 @@ from typing import Any
 from control.area_trial import random_coins_m
 from control.telemetry import TelemetrySink
 from drivers.errors import ConfigError
-from tools.argtypes import int_in, point
-from tools.trial_runner import Prompt, TrialRequest, TrialResult, run_trial
+from tools.cli.argtypes import int_in, point
+from tools.trial.runner import Prompt, TrialRequest, TrialResult, run_trial
 
 
 def run_area_trial(
@@ -71,7 +71,7 @@ def dispatch(args: Any) -> int | None:
 
     from control.loop import Pacing
     from control.plans import search_kind
-    from tools.busopts import config_from_args, trial_bus
+    from tools.cli.busopts import config_from_args, trial_bus
 
     cfg = config_from_args(args)
     kind = search_kind(cfg, args.path)

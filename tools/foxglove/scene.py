@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from tools.arm_frames import FRAMES, ArmFrames, Quat, Transform, Vec3
+from tools.foxglove.arm_frames import FRAMES, ArmFrames, Quat, Transform, Vec3
 
 _IDENTITY: Quat = (0.0, 0.0, 0.0, 1.0)
 

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from sim.bus_stats import BusStats
 
-from tools import argtypes as at
+from tools.cli import argtypes as at
 
 HELP = "serve a simulated CAN bus (socketcand protocol) and print bus-load statistics"
 

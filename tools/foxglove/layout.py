@@ -4,7 +4,7 @@ as ``docs/foxglove-layout.json``.
 
 Regenerate the file after changing a panel::
 
-    .venv/bin/python -m tools.foxglove_layout > docs/foxglove-layout.json
+    .venv/bin/python -m tools.foxglove.layout > docs/foxglove-layout.json
 
 Panels: the 3D view (path, coin, sensing disc and arm from ``/scene`` and ``/tf``, following
 the ``base`` frame, seen from above), the speed along the path against the plan

@@ -1,6 +1,6 @@
 """``seeker campaign``: reproduce the paper's experiment over many coin positions.
 
-Each trial runs on the in-process digital twin (tools.twin) by default, ``--wire`` on a
+Each trial runs on the in-process digital twin (tools.trial.twin) by default, ``--wire`` on a
 ``seeker sim`` subprocess over socketcand. Exit codes: 0 every trial ran, 1 some failed, 2 bad
 input, 130 interrupted by Ctrl-C or SIGTERM (both handled alike: the running trials are
 abandoned, the finished ones kept and summarised, no process left behind; run the same
@@ -14,7 +14,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from tools import argtypes as at
+from tools.cli import argtypes as at
 
 HELP = "run many trials of several policies (each on its own simulator) and summarise them"
 
@@ -131,7 +131,7 @@ def _run(args: argparse.Namespace) -> int:
 
     from control.plans import line_plan, search_kind
     from drivers.config import load_config
-    from tools.campaign import parse_executor, parse_policies, plan_campaign, run_campaign
+    from tools.campaign.run import parse_executor, parse_policies, plan_campaign, run_campaign
 
     parse_executor(args.executor)
     run_fn = _live_run_fn(args)
@@ -183,7 +183,7 @@ def _live_run_fn(args: argparse.Namespace) -> Callable[..., Any] | None:
     import functools
 
     from drivers.errors import ConfigError
-    from tools.live import campaign_trial, parse_address
+    from tools.foxglove.live import campaign_trial, parse_address
 
     parse_address(args.live)
     if args.workers is None:  # the live view shows one trial at a time

@@ -12,13 +12,13 @@ import argparse
 import json
 import math
 
-from tools import argtypes as at
+from tools.cli import argtypes as at
 
 HELP = "run one search trial: bring-up, optimal search, Ruckig return, safety (1 kHz)"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from tools.busopts import add_bus_arguments
+    from tools.cli.busopts import add_bus_arguments
 
     parser.add_argument(
         "--policy",
@@ -71,7 +71,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "(default: --config); not with bus options",
     )
     add_bus_arguments(parser)
-    from tools.raster_trial import add_area_arguments  # --path raster, --coin-xy (issue 7)
+    from tools.trial.raster import add_area_arguments  # --path raster, --coin-xy (issue 7)
 
     add_area_arguments(parser)
 
@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
         return _run(args)
     import sys
 
-    from tools.live import serving
+    from tools.foxglove.live import serving
 
     with serving(args.live) as live:
         print(
@@ -137,9 +137,9 @@ def _run(args: argparse.Namespace) -> int:
 
     from control.loop import Pacing
     from drivers.errors import ConfigError
-    from tools.busopts import config_from_args, trial_bus
-    from tools.raster_trial import dispatch
-    from tools.trial_runner import TrialRequest, run_trial
+    from tools.cli.busopts import config_from_args, trial_bus
+    from tools.trial.raster import dispatch
+    from tools.trial.runner import TrialRequest, run_trial
 
     if args.sim_config is not None and (args.path or config_from_args(args).path.kind) != "line":
         raise ConfigError("--sim-config", args.sim_config, "only for a trial on the line path")

@@ -2,11 +2,11 @@
 WebSocket protocol, served by the ``foxglove-sdk`` package (``foxglove.start_server``,
 one ``foxglove.Channel`` per topic with our JSON schemas, in a context of its own).
 
-:class:`LiveServer` is a :class:`tools.recorder.Publisher`: the recorder's writer thread hands
-it every message it has encoded for the file (never the cycle), so the live view carries
-exactly the MCAP's messages. The SDK queues per client and drops the oldest when a client is
-slow (``message_backlog_size``: 16,384, about 2 s of a trial), so nothing here can block the
-writer; what the cycle could not queue is counted by the recorder (``recorder_dropped``).
+:class:`LiveServer` is a :class:`tools.recording.recorder.Publisher`: the recorder's writer
+thread hands it every message it has encoded for the file (never the cycle), so the live
+view carries exactly the MCAP's messages. The SDK queues per client and drops the oldest when
+a client is slow (``message_backlog_size``: 16,384, about 2 s of a trial), so nothing here can
+block the writer; what the cycle could not queue is counted by the recorder (``recorder_dropped``).
 The scene is sent again every ``scene_every_s`` so a viewer that connects mid-trial still
 sees the path and the coin.
 
@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
-from tools import foxglove_schemas as fx
+from tools.foxglove import schemas as fx
 
 if TYPE_CHECKING:
     import foxglove
@@ -163,7 +163,7 @@ class SimLiveView:
         rate_hz: float = 50.0,
     ) -> None:
         from control.trial import path_from_config
-        from tools.arm_frames import ArmFrames
+        from tools.foxglove.arm_frames import ArmFrames
 
         self._sim = simulator
         self._bus_server = server
@@ -193,7 +193,7 @@ class SimLiveView:
 
     def sample(self) -> None:
         """Publish one snapshot (scene when the coin moved, transforms, joints, state)."""
-        from tools.scene import frame_transforms, scene_update, stamp
+        from tools.foxglove.scene import frame_transforms, scene_update, stamp
 
         sim = self._sim
         st = sim.true_state()
@@ -250,7 +250,7 @@ _active: LiveServer | None = None
 
 
 def active() -> LiveServer | None:
-    """The live view of this process, if one is serving (tools.trial_runner feeds it)."""
+    """The live view of this process, if one is serving (tools.trial.runner feeds it)."""
     return _active
 
 
@@ -274,7 +274,7 @@ def campaign_trial(address: str, spec: Any) -> dict[str, Any]:
     global _active
     if _active is None:
         _active = LiveServer(address)
-    from tools.campaign import run_real_trial
+    from tools.campaign.run import run_real_trial
 
     _active.new_session()
     return run_real_trial(spec)

@@ -15,7 +15,7 @@ import sys
 from typing import Any
 
 from drivers.errors import ConfigError
-from tools import argtypes as at
+from tools.cli import argtypes as at
 
 HELP = "plan a search profile: closed-form policies or the numerical optimizer"
 
@@ -155,7 +155,7 @@ def _path_options(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from drivers.config import SeekerConfig, load_config
     from planner.density import Density, load_csv
-    from tools.plan_settings import check_options, plot_file, resolve
+    from tools.cli.plan_settings import check_options, plot_file, resolve
 
     cfg = load_config(args.config) if args.config else None
     check_options(args, cfg)
@@ -347,8 +347,8 @@ def _arm_limit(
     """--arm-limits: the arm's joint speed and torque limit along the path (and --vmax)."""
     import numpy as np
 
+    from control.path_limits import arm_speed_limit
     from drivers.robot import load_robot
-    from tools.path_limits import arm_speed_limit
 
     arm = arm_speed_limit(
         load_robot(cfg),
@@ -366,7 +366,7 @@ def _arm_limit(
 def _print_path(
     args: argparse.Namespace, st: Any, r: dict[str, Any], pp: Any, sensing: float
 ) -> None:
-    from tools.plan_settings import describe_sources
+    from tools.cli.plan_settings import describe_sources
 
     info, prof = r["path"], pp.profile
     out = sys.stdout
@@ -458,7 +458,7 @@ def _print_table(r: dict[str, Any]) -> None:
         f"A = {r['accel_mps2']:g} m/s², return {r['return_model']}, "
         f"sensor radius {r['sensor_radius_m']:g} m, density {r['density']}\n"
     )
-    from tools.plan_settings import describe_sources
+    from tools.cli.plan_settings import describe_sources
 
     out.write(f"  {describe_sources(r['sources'], r['config'])}\n")
     out.write(

@@ -18,15 +18,15 @@ from collections.abc import Sequence
 
 #: subcommand -> module; the order is the order of ``seeker --help``.
 COMMANDS: dict[str, str] = {
-    "plan": "tools.cmd_plan",
-    "sim": "tools.cmd_sim",
-    "bus": "tools.cmd_bus",
-    "dump": "tools.cmd_dump",
-    "probe": "tools.cmd_probe",
-    "trial": "tools.cmd_trial",
-    "campaign": "tools.cmd_campaign",
-    "report": "tools.cmd_report",
-    "bench": "tools.cmd_bench",
+    "plan": "tools.cli.plan",
+    "sim": "tools.cli.sim",
+    "bus": "tools.cli.bus",
+    "dump": "tools.cli.dump",
+    "probe": "tools.cli.probe",
+    "trial": "tools.cli.trial",
+    "campaign": "tools.cli.campaign",
+    "report": "tools.cli.report",
+    "bench": "tools.cli.bench",
 }
 
 EXIT_OK = 0
@@ -36,7 +36,7 @@ EXIT_INTERRUPTED = 130
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from tools.argtypes import allow_negative_values
+    from tools.cli.argtypes import allow_negative_values
 
     parser = argparse.ArgumentParser(
         prog="seeker",

@@ -16,8 +16,8 @@ import threading
 from types import FrameType
 from typing import Any
 
-from tools import argtypes as at
-from tools.busopts import add_bus_arguments
+from tools.cli import argtypes as at
+from tools.cli.busopts import add_bus_arguments
 
 HELP = "run the simulated arm (drives, sensor, sim control) on the embedded bus or a given bus"
 
@@ -51,7 +51,7 @@ def _live_view(args: argparse.Namespace, cfg: Any, sim: Any, server: Any) -> Any
     """The --live view of the simulator's ground truth, or None."""
     if args.live is None:
         return None
-    from tools.live import SimLiveView
+    from tools.foxglove.live import SimLiveView
 
     view = SimLiveView(sim, server, cfg, args.live)
     print(f"seeker sim: live view on ws://{view.server.address}", flush=True)
@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
     from drivers.errors import ConfigError
     from drivers.link import link_failure
     from sim.simulator import Simulator, run_embedded
-    from tools.busopts import bus_spec_from_args, config_from_args
+    from tools.cli.busopts import bus_spec_from_args, config_from_args
 
     if args.mass_scale <= 0:
         raise ConfigError("--mass-scale", args.mass_scale, "a positive factor (1 = nominal)")

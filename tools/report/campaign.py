@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.config import SeekerConfig, load_config
-from tools.campaign import (
+from tools.campaign.run import (
     CampaignError,
     CampaignPlan,
     load_plan,
@@ -29,7 +29,7 @@ from tools.campaign import (
     model_for,
     summarise,
 )
-from tools.stats import mean_sem
+from tools.campaign.stats import mean_sem
 
 COLORS = {
     "optimal": "tab:red",
@@ -103,7 +103,7 @@ def fig1_profiles(cfg: SeekerConfig, path: Path) -> Path:
 
 def _series(mcap_path: str) -> tuple[list[float], list[float], list[float], float | None]:
     """(t [s], measured speed [m/s], reference speed [m/s], detection time [s] or None)."""
-    from tools.mcap_read import read_mcap
+    from tools.recording.mcap_read import read_mcap
 
     c = read_mcap(mcap_path)
     task = c.topic("/task")
@@ -339,7 +339,7 @@ def _area_report(
     """The report of a raster campaign: Fig. 4 and the raster rows of results.md."""
     from dataclasses import replace
 
-    from tools.raster_report import area_results_md, compare_profiles, fig4_raster
+    from tools.report.raster import area_results_md, compare_profiles, fig4_raster
 
     if plan.path_kind:
         cfg = replace(cfg, path=replace(cfg.path, kind=plan.path_kind))

@@ -19,7 +19,7 @@ Every executor yields one :class:`TrialDone` per trial, as trials finish:
   one that keeps killing workers comes back as ``KilledWorker`` and is reported failed.
 
 The worker side is :func:`execute`: it never raises (the error text comes back instead) and
-hands ``run_fn`` a local path to record to (tools.campaign_store.local_file_for), so that
+hands ``run_fn`` a local path to record to (tools.campaign.store.local_file_for), so that
 only the trial's result row travels back to the client.
 """
 
@@ -39,10 +39,10 @@ from dataclasses import dataclass, replace
 from multiprocessing import get_context
 from typing import TYPE_CHECKING, Any
 
-from tools import campaign_store
+from tools.campaign import store as campaign_store
 
 if TYPE_CHECKING:
-    from tools.campaign import TrialSpec
+    from tools.campaign.run import TrialSpec
 
 RunFn = Callable[["TrialSpec"], dict[str, Any]]
 #: (spec, result or None, error text) as it comes back from a worker
@@ -107,7 +107,7 @@ def _kill_workers(pool: ProcessPoolExecutor) -> None:
 
 def iter_pool(run_fn: RunFn, specs: list[TrialSpec], workers: int) -> Iterator[TrialDone]:
     """The trials on ``workers`` long-lived worker processes (see the module docstring)."""
-    from tools.campaign import CampaignError
+    from tools.campaign.run import CampaignError
 
     queue: collections.deque[TrialSpec] = collections.deque(specs)
     attempts: dict[str, int] = {}
@@ -183,7 +183,7 @@ def _requeue(
 
 def iter_dask(run_fn: RunFn, specs: list[TrialSpec], address: str) -> Iterator[TrialDone]:
     """The trials as tasks of the Dask cluster at ``address`` (tcp://HOST:PORT)."""
-    from tools.campaign import CampaignError
+    from tools.campaign.run import CampaignError
 
     try:
         from distributed import Client

@@ -16,13 +16,13 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from drivers.probe import ProbeReport
 
-from tools import argtypes as at
+from tools.cli import argtypes as at
 
 HELP = "scan the CAN bus and check the drives against the configuration (read-only unless --write)"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from tools.busopts import add_bus_arguments
+    from tools.cli.busopts import add_bus_arguments
 
     add_bus_arguments(parser)
     parser.add_argument(
@@ -108,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
     from drivers.errors import BusError, ConfigError
     from drivers.link import link_failure
     from drivers.probe import probe
-    from tools.busopts import bus_spec_from_args, config_from_args
+    from tools.cli.busopts import bus_spec_from_args, config_from_args
 
     if not (math.isfinite(args.sdo_timeout) and 0 < args.sdo_timeout <= 10):
         raise ConfigError("--sdo-timeout", args.sdo_timeout, "a time 0 < t <= 10 s, e.g. 0.3")

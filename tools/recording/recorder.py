@@ -4,12 +4,12 @@ ever blocking the cycle.
 :class:`McapRecorder` implements :class:`control.telemetry.TelemetrySink`. Each sink method
 runs in the 1 kHz cycle and does O(1) work: it appends one item to a deque (or counts a drop
 when ``queue_capacity`` items are waiting). A writer thread pops the items, builds the
-messages (:class:`tools.trial_messages.TrialEncoder`), encodes each once as JSON and hands the
-bytes to the MCAP file (:class:`tools.mcap_file.McapTrialFile`) and, with ``live``, to the
-Foxglove WebSocket server (:class:`tools.live.LiveServer`). The file is flushed at least every
-``flush_interval_s`` of wall time, so a process killed with SIGKILL leaves a file whose every
+messages (:class:`tools.recording.messages.TrialEncoder`), encodes each once as JSON and hands the
+bytes to the MCAP file (:class:`tools.recording.mcap_file.McapTrialFile`) and, with ``live``, to the
+Foxglove WebSocket server (:class:`tools.foxglove.live.LiveServer`). The file is flushed at least
+every ``flush_interval_s`` of wall time, so a process killed with SIGKILL leaves a file whose every
 chunk but the last fraction of a second can be recovered
-(:func:`tools.mcap_read.read_mcap` with ``recover=True``).
+(:func:`tools.recording.mcap_read.read_mcap` with ``recover=True``).
 
 A write error (a full disk: ENOSPC) does not stop the trial: the writer closes the file as it
 is, keeps serving the live view, and :attr:`McapRecorder.error` says what happened
@@ -42,10 +42,10 @@ from control.telemetry import CycleRecord, LogLevel
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from planner.paths import Path as PlanPath
-from tools.arm_frames import ArmFrames
-from tools.mcap_file import McapTrialFile
-from tools.scene import Message
-from tools.trial_messages import (
+from tools.foxglove.arm_frames import ArmFrames
+from tools.foxglove.scene import Message
+from tools.recording.mcap_file import McapTrialFile
+from tools.recording.messages import (
     Event,
     Item,
     Segments,
@@ -140,7 +140,7 @@ class McapRecorder:
         frames: the arm's frame tree; None builds it from cfg's arm model.
         plan_path: the path whose tangent at each cycle's s_ref_m signs the speeds; None: the
             configuration's path.
-        live: a publisher that also receives every message (tools.live.LiveServer).
+        live: a publisher that also receives every message (tools.foxglove.live.LiveServer).
         queue_capacity: bounded queue length (items); beyond it telemetry is dropped and counted.
         chunk_size_bytes: MCAP chunk size (uncompressed bytes).
         flush_interval_s: the writer finishes the chunk and flushes the file at least this often

@@ -158,7 +158,7 @@ DEFAULT_LIVE = "127.0.0.1:8765"
 
 def add_live_argument(parser: argparse.ArgumentParser, serves: str) -> None:
     """``--live [HOST:]PORT``: serve ``serves`` to Foxglove over its WebSocket protocol
-    (loopback unless a host is given; the address is checked by ``tools.live``)."""
+    (loopback unless a host is given; the address is checked by ``tools.foxglove.live``)."""
     parser.add_argument(
         "--live",
         nargs="?",

@@ -1,10 +1,11 @@
-"""One trial's MCAP file: header, metadata, the channels of :data:`tools.foxglove_schemas.TOPICS`,
+"""One trial's MCAP file: header, metadata, the channels of :data:`tools.foxglove.schemas.TOPICS`,
 messages in small chunks, and the summary section at the end.
 
-Written with ``mcap.writer.Writer`` (its messages through :class:`tools.mcap_fast.MessageAppender`,
+Written with ``mcap.writer.Writer`` (its messages through
+:class:`tools.recording.mcap_fast.MessageAppender`,
 the same bytes at a seventh of the calls). :meth:`McapTrialFile.flush` ends the current chunk and
 pushes it to the OS, so that a file whose writer is killed keeps everything up to the last
-flush (:func:`tools.mcap_read.read_mcap` with ``recover=True``).
+flush (:func:`tools.recording.mcap_read.read_mcap` with ``recover=True``).
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ from typing import IO, Any
 
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
-from tools import foxglove_schemas as fx
-from tools.mcap_fast import MessageAppender
+from tools.foxglove import schemas as fx
+from tools.recording.mcap_fast import MessageAppender
 
 
 class McapTrialFile:

@@ -1,0 +1,1 @@
+"""seeker tools: campaigns (spec, planning, execution, summaries, store)."""

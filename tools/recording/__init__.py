@@ -1,0 +1,1 @@
+"""seeker tools: recording a trial to MCAP (writer, fast appender, reader, channel messages)."""

@@ -1,0 +1,1 @@
+"""seeker tools: one trial end to end (runner, raster trial, in-process twin)."""
