@@ -93,8 +93,8 @@ def test_report_model_is_the_mean_of_the_trials_own_predictions(small_campaign: 
 
 def test_fig3b_model_curve_passes_through_every_trials_prediction(small_campaign: Path) -> None:
     from drivers.config import load_config
-    from tools.campaign import load_plan
-    from tools.report import model_curve
+    from tools.campaign.run import load_plan
+    from tools.report.campaign import model_curve
 
     plan = load_plan(small_campaign)
     cfg = load_config(plan.config_path)

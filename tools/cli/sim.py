@@ -1,0 +1,132 @@
+"""``seeker sim``: the simulated arm (two CiA 402 drives, the sensor, the sim-control node).
+
+By default it serves the socketcand bus itself (127.0.0.1:29536, channel vcan0; ``--port 0``
+picks any free port and the ready line names it) with every simulated node attached
+in-process; with ``-i/-c`` (e.g. ``-i socketcan -c vcan0``) or a
+python-can configuration it joins that bus instead. Prints one line when ready and runs until
+SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from types import FrameType
+from typing import Any
+
+from tools.cli import argtypes as at
+from tools.cli.busopts import add_bus_arguments
+
+HELP = "run the simulated arm (drives, sensor, sim control) on the embedded bus or a given bus"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    add_bus_arguments(parser)
+    parser.add_argument(
+        "--seed",
+        type=at.int_in(0, example="0"),
+        default=0,
+        help="seed of the sensor noise and bus faults (default 0)",
+    )
+    parser.add_argument(
+        "--mass-scale",
+        type=at.positive_float(example="1.2"),
+        default=1.0,
+        metavar="X",
+        help="multiply every link mass and inertia (model error; default 1)",
+    )
+    parser.add_argument(
+        "--friction-scale",
+        type=at.non_negative_float(example="1.0"),
+        default=1.0,
+        metavar="X",
+        help="multiply viscous and Coulomb friction (model error; default 1)",
+    )
+    at.add_live_argument(parser, "the simulator's truth (arm, coin, sensor, drives, bus load)")
+
+
+def _live_view(args: argparse.Namespace, cfg: Any, sim: Any, server: Any) -> Any:
+    """The --live view of the simulator's ground truth, or None."""
+    if args.live is None:
+        return None
+    from tools.foxglove.live import SimLiveView
+
+    view = SimLiveView(sim, server, cfg, args.live)
+    print(f"seeker sim: live view on ws://{view.server.address}", flush=True)
+    return view
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.bus import open_bus
+    from drivers.errors import ConfigError
+    from drivers.link import link_failure
+    from sim.simulator import Simulator, run_embedded
+    from tools.cli.busopts import bus_spec_from_args, config_from_args
+
+    if args.mass_scale <= 0:
+        raise ConfigError("--mass-scale", args.mass_scale, "a positive factor (1 = nominal)")
+    cfg = config_from_args(args)
+    spec = bus_spec_from_args(args, cfg, any_port=True)
+    if args.port == 0 and not spec.embedded:
+        raise ConfigError("--port", 0, "0 (any free port) only for the embedded bus server")
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        if spec.embedded:
+            host = str(spec.kwargs.get("host", cfg.bus.host))
+            port = int(spec.kwargs.get("port", cfg.bus.port))
+            embedded = run_embedded(
+                cfg,
+                host,
+                port,
+                seed=args.seed,
+                mass_scale=args.mass_scale,
+                friction_scale=args.friction_scale,
+            )
+            try:
+                view = _live_view(args, cfg, embedded.simulator, embedded.server)
+                print(
+                    f"seeker sim: listening on {host}:{embedded.port} "
+                    f"(socketcand, channel {cfg.bus.channel}); Ctrl-C to stop",
+                    flush=True,
+                )
+                try:
+                    while not stop.wait(0.2):
+                        pass
+                finally:
+                    if view is not None:
+                        view.stop()
+            finally:
+                embedded.stop()
+        else:
+            sim = Simulator(
+                cfg, seed=args.seed, mass_scale=args.mass_scale, friction_scale=args.friction_scale
+            )
+            bus = open_bus(spec)
+            view = None
+            try:
+                sim.attach(bus)
+                view = _live_view(args, cfg, sim, None)
+                print(f"seeker sim: attached to {spec.describe()}; Ctrl-C to stop", flush=True)
+                while not stop.wait(0.2) and link_failure(bus) is None:
+                    pass
+                failure = link_failure(bus)
+            finally:
+                if view is not None:
+                    view.stop()
+                sim.stop()
+                bus.shutdown()
+            if failure is not None:  # the bus it joined went away
+                print(f"seeker sim: {failure}; stopped", file=sys.stderr, flush=True)
+                return 1
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    print("seeker sim: stopped", file=sys.stderr, flush=True)
+    return 0
