@@ -157,7 +157,12 @@ def search_kind(cfg: SeekerConfig, requested: str | None, option: str = "--path"
     one the file describes); --path raster takes the file's raster rectangle."""
     kind = requested or cfg.path.kind
     if kind not in TRIAL_PATHS:
-        raise ConfigError(option if requested else "path.kind", kind, "line or raster for a trial")
+        raise ConfigError(
+            option if requested else "path.kind",
+            kind,
+            "line or raster for a trial or campaign (a polyline is planned by "
+            "`seeker plan --path polyline` only)",
+        )
     if requested == "line" and cfg.path.kind != "line":
         raise ConfigError(
             option, "line", f"the configuration's path.kind is {cfg.path.kind!r}; drop {option}"

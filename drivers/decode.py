@@ -20,7 +20,7 @@ from drivers.errors import FrameError
 from drivers.frames import FunctionCode, classify
 from drivers.nmt import NmtState, decode_heartbeat, decode_nmt
 from drivers.pdo import PdoCodec
-from drivers.sdo import decode_sdo
+from drivers.sdo import decode_sdo, real32_objects
 from drivers.sensor_io import DetectionCodec
 
 Formatter = Callable[[int], str]
@@ -90,8 +90,11 @@ class FrameDecoder:
         self.cfg = cfg
         self.node_names: dict[int, str] = {d.node_id: d.name for d in cfg.drives}
         self.node_names[cfg.sensor.node_id] = "sensor"
+        #: node id -> the (index, subindex) of its REAL32 objects (shown as floats)
+        self._real32: dict[int, frozenset[tuple[int, int]]] = {}
         if cfg.sim_control.node_id:
             self.node_names[cfg.sim_control.node_id] = "simctl"
+            self._real32[cfg.sim_control.node_id] = real32_objects("simctl")
         self._pdos: dict[int, _PdoEntry] = {}
         for d in cfg.drives:
             fmts = _drive_formatters(d)
@@ -158,7 +161,8 @@ class FrameDecoder:
         if fc in (FunctionCode.SDO_RX, FunctionCode.SDO_TX):
             frame = decode_sdo(data, from_server=fc is FunctionCode.SDO_TX)
             arrow = "->" if fc is FunctionCode.SDO_RX else "<-"
-            return DecodedFrame("SDO", f"{arrow} {self.node(node)}", frame.describe())
+            real = (frame.index, frame.subindex) in self._real32.get(node, ())
+            return DecodedFrame("SDO", f"{arrow} {self.node(node)}", frame.describe(real))
         if fc is FunctionCode.OTHER:
             return DecodedFrame("CAN", "", "extended id" if ext else "")
         return DecodedFrame(fc.name, self.node(node), "")

@@ -54,8 +54,9 @@ class SdoFrame:
     data: bytes
     abort_code: int = 0
 
-    def describe(self) -> str:
-        """E.g. ``write 0x6060:00 = 0A`` or ``abort 0x6060:00 0x06090030 (value range ...)``."""
+    def describe(self, real32: bool = False) -> str:
+        """E.g. ``write 0x6060:00 = 0A (10)`` or ``abort 0x6060:00 0x06090030 (value range
+        ...)``; ``real32``: the object is a REAL32 (its value shown as the float it is)."""
         where = f"0x{self.index:04X}:{self.subindex:02X}"
         if self.kind is SdoKind.ABORT:
             text = SdoAbortedError.CODES.get(self.abort_code, "unknown abort code")
@@ -63,9 +64,26 @@ class SdoFrame:
         if self.kind in (SdoKind.SEGMENT, SdoKind.BLOCK):
             return self.kind.value
         if self.data:
-            value = int.from_bytes(self.data, "little")
-            return f"{self.kind.value} {where} = {self.data.hex().upper()} ({value})"
+            if real32 and len(self.data) == 4:
+                shown = f"{struct.unpack('<f', self.data)[0]:.6g}"
+            else:
+                shown = str(int.from_bytes(self.data, "little"))
+            return f"{self.kind.value} {where} = {self.data.hex().upper()} ({shown})"
         return f"{self.kind.value} {where}"
+
+
+def real32_objects(device: str) -> frozenset[tuple[int, int]]:
+    """(index, subindex) of every REAL32 object in the packaged EDS of ``device``."""
+    import canopen
+    from canopen.objectdictionary import ODVariable, datatypes
+
+    od = canopen.import_od(str(eds_path(device)))
+    found = set()
+    for obj in od.values():
+        for var in [obj] if isinstance(obj, ODVariable) else list(obj.values()):
+            if var.data_type == datatypes.REAL32:
+                found.add((var.index, var.subindex))
+    return frozenset(found)
 
 
 def decode_sdo(data: bytes | bytearray, from_server: bool) -> SdoFrame:

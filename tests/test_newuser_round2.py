@@ -317,3 +317,193 @@ def test_the_simulator_killed_at_any_point_of_a_trial_is_one_line(
     assert len(lines) == 1, err
     assert f"connection to the socketcand server 127.0.0.1:{port}" in lines[0], lines[0]
     assert trial.returncode in (1, 2), (trial.returncode, out, err)
+
+
+# --------------------------------------------------------------------------- item 2
+
+
+def test_plan_plot_draws_the_chosen_policy(tmp_path: Path) -> None:
+    from matplotlib.image import imread
+
+    images = {}
+    for policy in ("optimal", "bang-bang", "certainty-equivalence"):
+        png = tmp_path / f"{policy}.png"
+        proc = seeker("plan", "--policy", policy, "--plot", str(png))
+        assert proc.returncode == 0, proc.stderr
+        images[policy] = imread(png)
+    a, b, c = images.values()
+    assert not np.array_equal(a, b) and not np.array_equal(b, c) and not np.array_equal(a, c)
+
+
+# --------------------------------------------------------------------------- item 9
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["bus", "-b", "123"],
+        ["sim", "-b", "123", "--port", "0"],
+        ["dump", "-b", "123"],
+        ["probe", "-b", "123"],
+        ["trial", "-b", "123", "--twin"],
+    ],
+)
+def test_every_bitrate_option_takes_only_the_allowed_values(argv: list[str]) -> None:
+    proc = seeker(*argv, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    one_line(proc, "--bitrate = 123", "125000, 250000, 500000, 800000, 1000000")
+
+
+# --------------------------------------------------------------------------- items 10, 11
+
+
+def test_closed_form_solver_with_radius_optimal_is_refused() -> None:
+    proc = seeker("plan", "--solver", "closed-form", "--policy", "radius-optimal")
+    assert proc.returncode == 2
+    one_line(proc, "--solver", "closed-form", "numeric or auto")
+    assert proc.stdout == ""
+
+
+def test_an_option_the_planner_refuses_is_named_as_typed() -> None:
+    proc = seeker("plan", "--path", "raster", "--spacing", "1")
+    assert proc.returncode == 2
+    line = one_line(proc, "--spacing = 1.0", "spacing <= ")
+    assert "path.raster_size_m" not in line
+
+
+# --------------------------------------------------------------------------- items 14, 15
+
+
+def test_config_md_says_which_commands_take_which_path_kinds(tmp_path: Path) -> None:
+    row = next(
+        line
+        for line in (ROOT / "docs" / "CONFIG.md").read_text().splitlines()
+        if line.startswith("| `kind` |") and "polyline" in line
+    )
+    assert "seeker trial" in row and "seeker plan --path polyline" in row
+    poly = tmp_path / "poly.toml"
+    poly.write_text('[path]\nkind = "polyline"\n')
+    for command in ("trial", "campaign"):
+        extra = ["--out", str(tmp_path / "c")] if command == "campaign" else []
+        proc = seeker(command, "--config", str(poly), *extra)
+        assert proc.returncode == 2, proc.stderr
+        one_line(proc, "path.kind = 'polyline'", "seeker plan --path polyline")
+    assert seeker("plan", "--config", str(poly), "--path", "polyline").returncode == 0
+    assert not (tmp_path / "c").exists()
+
+
+def test_a_line_out_of_reach_shows_the_span_of_the_line(tmp_path: Path) -> None:
+    far = tmp_path / "far.toml"
+    far.write_text("[path]\nstart_m = [-2.0, 0.45]\n")
+    proc = seeker("trial", "--config", str(far))
+    assert proc.returncode == 2
+    # the line from (-2, 0.45) to (0.5, 0.45) passes 0.45 m from the base, ends 2.05 m out
+    one_line(proc, "path.start_m", "this spans 0.450 .. 2.050 m")
+
+
+# --------------------------------------------------------------------------- item 16
+
+
+def test_live_wait_holds_the_trial_until_a_viewer_subscribes() -> None:
+    from test_live_trial import _connect, _watch
+
+    from tools.trial.runner import free_port
+
+    port = free_port()
+    cmd = [SEEKER, "trial", "--twin", "--coin", "0.3", "--json"]
+    cmd += ["--live", f"127.0.0.1:{port}", "--live-wait", "120"]
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:  # the trial says it waits before a viewer is there
+            if "waiting up to 120 s for a viewer" in line:
+                break
+        with _connect(f"ws://127.0.0.1:{port}", proc) as ws:
+            got = _watch(ws, proc)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, stderr
+    assert "viewer connected; starting" in stderr
+    assert json.loads(stdout)["found"]
+    # subscribed before the trial began: the viewer saw its very first cycle (bus time 0)
+    first = min(t for t, _ in got["/joint_states"])
+    assert first <= 2_000_000, first
+
+
+def test_live_wait_without_a_viewer_starts_after_its_timeout_and_needs_live() -> None:
+    from tools.trial.runner import free_port
+
+    port = free_port()
+    proc = seeker("trial", "--twin", "--coin", "0.3", "--live", str(port), "--live-wait", "0.5")
+    assert proc.returncode == 0, proc.stderr
+    assert "no viewer within 0.5 s; starting without one" in proc.stderr
+    refused = seeker("trial", "--twin", "--live-wait", "5")
+    assert refused.returncode == 2
+    one_line(refused, "--live-wait", "only with --live")
+
+
+# --------------------------------------------------------------------------- item 17
+
+
+def test_a_raster_trials_report_rounds_the_coin_for_people(tmp_path: Path) -> None:
+    out = tmp_path / "r.mcap"
+    ran = seeker(
+        "trial",
+        "--config",
+        "configs/raster.toml",
+        "--coin-xy",
+        "-0.04,0.405",
+        "--twin",
+        "--out",
+        str(out),
+    )
+    assert ran.returncode in (0, 1), ran.stderr
+    proc = seeker("report", str(out))
+    assert proc.returncode == 0, proc.stderr
+    first = (tmp_path / "r_report" / "report.md").read_text().splitlines()[0]
+    assert "xy (-0.040, 0.405) m" in first, first
+
+
+def test_fig4_legend_sits_below_the_x_label() -> None:
+    from drivers.config import load_config
+    from tools.report.raster import compare_profiles, fig4_figure
+
+    cfg = load_config(ROOT / "configs" / "raster.toml")
+    fig = fig4_figure(cfg, compare_profiles(cfg, coins=20), ((-0.04, 0.405),))
+    ax = fig.axes[0]
+    label = ax.xaxis.label.get_window_extent()
+    legend = ax.get_legend().get_window_extent()
+    assert legend.y1 < label.y0, (legend, label)  # under the label, not across it
+
+
+def test_dump_shows_simulation_control_real32_writes_as_numbers() -> None:
+    sim = subprocess.Popen(
+        [SEEKER, "sim", "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+    )
+    dump = None
+    try:
+        assert sim.stdout is not None
+        port = sim.stdout.readline().split("listening on 127.0.0.1:")[1].split()[0]
+        dump = subprocess.Popen(
+            [SEEKER, "dump", "--port", port],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        assert dump.stdout is not None
+        ran = seeker("trial", "-i", "socketcand", "--port", port, "--coin", "0.3")
+        assert ran.returncode == 0, ran.stderr
+        # the coin at s = 0.3 m of the line from x = -0.5 m: placed at x = -0.2 m (0x2001:01)
+        line = next(ln for ln in dump.stdout if "0x2001:01 =" in ln and "write" in ln)
+    finally:
+        if dump is not None:
+            dump.send_signal(signal.SIGINT)
+            dump.communicate(timeout=30)
+        sim.send_signal(signal.SIGINT)
+        sim.communicate(timeout=30)
+    assert line.rstrip().endswith("(-0.2)"), line

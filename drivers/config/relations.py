@@ -173,12 +173,9 @@ def _pieces(cfg: SeekerConfig) -> list[Piece]:
     """Points and straight pieces bounding the path geometry, each with the key it comes
     from (a raster: its rectangle's sides)."""
     p = cfg.path
-    if p.kind == "line":
-        return [
-            ("path.start_m", (p.start_m, p.start_m)),
-            ("path.end_m", (p.end_m, p.end_m)),
-            ("path.start_m", (p.start_m, p.end_m)),
-        ]
+    if p.kind == "line":  # one piece, named by its end farther from the base
+        far_end = math.hypot(*p.end_m) > math.hypot(*p.start_m)
+        return [("path.end_m" if far_end else "path.start_m", (p.start_m, p.end_m))]
     if p.kind == "raster":
         (x0, y0), (w, h) = p.raster_origin_m, p.raster_size_m
         y0 -= p.raster_lead_in_m

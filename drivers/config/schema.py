@@ -352,7 +352,11 @@ class PathConfig:
     path; the rest is runout. accel_mps2 is the task-space acceleration bound A.
     """
 
-    kind: PathKind = F("line", "search path")
+    kind: PathKind = F(
+        "line",
+        "search path: line or raster for `seeker trial`, `campaign` and `plan`; polyline "
+        "for `seeker plan --path polyline` only (no trial runs on it yet)",
+    )
     start_m: Point = F((-0.5, 0.45), "line: first point [x, y] [m]", "two finite numbers [x, y]")
     end_m: Point = F((0.5, 0.45), "line: last point [x, y] [m]", "two finite numbers [x, y]")
     search_length_m: PosFloat = F(

@@ -168,3 +168,15 @@ def add_live_argument(parser: argparse.ArgumentParser, serves: str) -> None:
         help=f"serve {serves} to Foxglove over its WebSocket protocol (default {DEFAULT_LIVE}; "
         "loopback unless a host is given)",
     )
+
+
+def add_live_wait_argument(parser: argparse.ArgumentParser) -> None:
+    """``--live-wait S``: with --live, wait up to S seconds for the first viewer."""
+    parser.add_argument(
+        "--live-wait",
+        type=float_in(0, 3600, lo_open=True, unit="s", example="60"),
+        default=None,
+        metavar="S",
+        help="with --live: wait up to S seconds for Foxglove to connect and subscribe before "
+        "the trial starts (then it starts anyway, saying so)",
+    )

@@ -34,7 +34,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--bitrate",
         type=at.int_in(1, 10_000_000, "1000000"),
         default=None,
-        help="nominal bitrate in bit/s (default 1000000)",
+        help="nominal bitrate in bit/s: 125000, 250000, 500000, 800000 or 1000000 (default "
+        "bus.bitrate of --config, 1000000)",
     )
     parser.add_argument(
         "--stats-interval",
@@ -100,16 +101,15 @@ def run(args: argparse.Namespace) -> int:
     from drivers.errors import ConfigError
     from sim.arbitration import ArbitrationSettings
     from sim.bus_server import BusServer
+    from tools.cli.busopts import checked_bitrate
 
     cfg = load_config(args.config)
     host = cfg.bus.host if args.host is None else args.host
     port = cfg.bus.port if args.port is None else args.port
     channel = cfg.bus.channel if args.channel is None else args.channel
-    bitrate = cfg.bus.bitrate if args.bitrate is None else args.bitrate
+    bitrate = checked_bitrate(cfg, args.bitrate)
     if not 0 <= port < 65536:
         raise ConfigError("--port", port, "a TCP port 0..65535 (0 = any free port)")
-    if bitrate <= 0:
-        raise ConfigError("--bitrate", bitrate, "a positive bitrate in bit/s, e.g. 1000000")
     _check_options(args)
     arbitration = (
         None if args.no_arbitration else ArbitrationSettings.from_config(cfg, args.max_pending)

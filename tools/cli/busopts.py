@@ -84,6 +84,17 @@ def _server(args: argparse.Namespace, kwargs: dict[str, Any], any_port: bool) ->
     return host, port
 
 
+def checked_bitrate(cfg: SeekerConfig, bitrate: int | None) -> int:
+    """The -b/--bitrate of any command (``cfg.bus.bitrate`` when not given), refused in one
+    line naming --bitrate unless the configuration schema allows it (bus.bitrate)."""
+    if bitrate is None:
+        return cfg.bus.bitrate
+    try:
+        return replace(cfg.bus, bitrate=bitrate).bitrate
+    except ValidationError as exc:
+        raise option_error(exc, BusConfig, _OPTIONS) from None
+
+
 def bus_spec_from_args(
     args: argparse.Namespace, cfg: SeekerConfig, *, any_port: bool = False
 ) -> BusSpec:
@@ -96,8 +107,8 @@ def bus_spec_from_args(
     channel: str | None = getattr(args, "channel", None)
     bitrate: int | None = getattr(args, "bitrate", None)
     host, port = _server(args, extra, any_port)
-    if bitrate is not None and bitrate <= 0:
-        raise ConfigError("--bitrate", bitrate, "a positive bitrate in bit/s, e.g. 1000000")
+    if bitrate is not None:
+        bitrate = checked_bitrate(cfg, bitrate)
     effective_interface = interface if interface is not None else bus.interface
     if (host is not None or port is not None) and effective_interface not in ("", SOCKETCAND):
         raise ConfigError(

@@ -233,6 +233,7 @@ def _run_line(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
             baselines,
             profile if solver == "numeric" else None,
             expected,
+            args.policy,
         )
         result["plot"] = args.plot
     if args.json:
@@ -320,7 +321,16 @@ def _path_for(args: argparse.Namespace, cfg: Any) -> tuple[Any, dict[str, Any]]:
         size = args.raster_size if args.raster_size is not None else pc.raster_size_m
         spacing = args.spacing if args.spacing is not None else pc.raster_spacing_m
         rc = replace(pc, kind="raster", raster_size_m=size, raster_spacing_m=spacing)
-        path = path_from_config(replace(cfg, path=rc))
+        try:
+            path = path_from_config(replace(cfg, path=rc))
+        except ConfigError as exc:  # caused by an option: name the option the user typed
+            typed = {"--spacing": args.spacing, "--raster-size": args.raster_size}
+            typed = {o: v for o, v in typed.items() if v is not None}
+            if not typed:
+                raise
+            option = "--spacing" if "spacing" in exc.allowed and "--spacing" in typed else ""
+            option = option or next(iter(typed))
+            raise ConfigError(option, typed[option], exc.allowed) from None
         assert isinstance(path, RasterPath)
         sensing = cfg.sensor.sensing_radius_m
         info.update(
@@ -503,7 +513,10 @@ def _plot(
     baselines: dict[str, float],
     numeric: Any,
     numeric_expected: float,
+    chosen: str,
 ) -> None:
+    """Fig. 1: the three closed-form profiles (and the numeric one), the planned policy
+    ``chosen`` drawn thick and named in its label and the title, the others thin."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -519,18 +532,28 @@ def _plot(
         Policy.CERTAINTY_EQUIVALENCE: "tab:green",
     }
     fig, ax = plt.subplots(figsize=(7, 4))
+    numeric_chosen = numeric is not None
+
+    def style(name: str, is_chosen: bool) -> dict[str, Any]:
+        if is_chosen:
+            return {"lw": 3.0, "alpha": 1.0, "label": f"{name} (planned)", "zorder": 3}
+        return {"lw": 1.0, "alpha": 0.45, "label": name, "zorder": 2}
+
     for pol, color in colors.items():
         prof = plan(pol, length_m, accel)
         t = np.linspace(0.0, prof.arrival_time_s, 400)
         _, v, _ = prof.states_at(t)
-        ax.plot(t, v, color=color, label=f"{pol.value}: E[T] = {baselines[pol.value]:.4f} s")
+        st = style(f"{pol.value}: E[T] = {baselines[pol.value]:.4f} s", pol.value == chosen)
+        ax.plot(t, v, color=color, **({**st, "lw": 1.0} if numeric_chosen else st))
     if numeric is not None:
         t = np.linspace(0.0, numeric.arrival_time_s, 800)
         _, v, _ = numeric.states_at(t)
-        ax.plot(t, v, "k--", lw=1, label=f"numeric: E[T] = {numeric_expected:.4f} s")
+        ax.plot(t, v, "k--", **style(f"numeric: E[T] = {numeric_expected:.4f} s", True))
     ax.set_xlabel("time [s]")
     ax.set_ylabel("speed [m/s]")
-    ax.set_title(f"Search velocity profiles, L = {length_m:g} m, A = {accel:g} m/s²")
+    ax.set_title(
+        f"Search velocity profiles, L = {length_m:g} m, A = {accel:g} m/s²; planned: {chosen}"
+    )
     ax.grid(True, alpha=0.3)
     ax.legend()
     fig.tight_layout()

@@ -60,6 +60,15 @@ def check_options(args: argparse.Namespace, cfg: SeekerConfig | None) -> None:
         raise ConfigError(
             "--length", args.length, f"only on a line; the {args.path} path has its own length"
         )
+    from control.plans import RADIUS_OPTIMAL
+
+    if args.solver == "closed-form" and args.policy == RADIUS_OPTIMAL:
+        raise ConfigError(
+            "--solver",
+            args.solver,
+            "numeric or auto with --policy radius-optimal (the optimizer's profile for the "
+            "sensing radius: it has no closed form)",
+        )
     ret = args.return_model or (cfg.ret.model if cfg is not None else PAPER["return"])
     if args.jerk is not None and ret != "ruckig":
         raise ConfigError("--jerk", args.jerk, "only with the Ruckig return (--return ruckig)")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from typing import Any
 
 from tools.cli import argtypes as at
 
@@ -42,6 +43,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
     parser.add_argument("--out", default=None, metavar="FILE.mcap", help="record the trial to MCAP")
     at.add_live_argument(parser, "the trial's channels while it runs")
+    at.add_live_wait_argument(parser)
     parser.add_argument(
         "--dry-run",
         action="store_true",
@@ -121,11 +123,17 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         check_output_file("--out", args.out, (".mcap",))
     if args.live is None:
+        if args.live_wait is not None:
+            from drivers.errors import ConfigError
+
+            raise ConfigError("--live-wait", args.live_wait, "only with --live")
         return _run(args)
     import sys
 
+    from tools.cli.busopts import config_from_args
     from tools.foxglove.live import serving
 
+    config_from_args(args)  # a bad file is refused before anyone is asked to connect
     with serving(args.live) as live:
         print(
             f"seeker trial: live view on ws://{live.address} (Foxglove: Open connection, "
@@ -133,7 +141,28 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
+        if args.live_wait is not None:
+            _wait_for_viewer(live, args.live_wait)
         return _run(args)
+
+
+def _wait_for_viewer(live: Any, timeout_s: float) -> None:
+    """--live-wait: hold the trial until a viewer subscribes, at most timeout_s [s]."""
+    import sys
+
+    print(
+        f"seeker trial: waiting up to {timeout_s:g} s for a viewer to connect",
+        file=sys.stderr,
+        flush=True,
+    )
+    if live.wait_for_viewer(timeout_s):
+        print("seeker trial: viewer connected; starting", file=sys.stderr, flush=True)
+    else:
+        print(
+            f"seeker trial: no viewer within {timeout_s:g} s; starting without one",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _run(args: argparse.Namespace) -> int:

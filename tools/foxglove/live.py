@@ -30,6 +30,7 @@ from tools.foxglove import schemas as fx
 
 if TYPE_CHECKING:
     import foxglove
+    import foxglove.websocket
 
     from sim.bus_server import BusServer
     from sim.simulator import Simulator
@@ -52,6 +53,18 @@ def parse_address(text: str, option: str = "--live") -> tuple[str, int]:
     return host, port
 
 
+def _first_viewer(event: threading.Event) -> foxglove.websocket.ServerListener:
+    """foxglove-sdk's server listener that sets ``event`` at a client's first subscription
+    (the SDK's own protocol class, its other callbacks doing nothing)."""
+    from foxglove.websocket import ServerListener
+
+    class FirstViewer(ServerListener):
+        def on_subscribe(self, client: Any, channel: Any) -> None:
+            event.set()
+
+    return FirstViewer()
+
+
 class LiveServer:
     """A Foxglove WebSocket server with one channel per topic (see the module docstring).
 
@@ -72,12 +85,14 @@ class LiveServer:
 
         host, port = parse_address(address, option)
         self._ctx = foxglove.Context()
+        self._viewer = threading.Event()
         try:
             self._server = foxglove.start_server(
                 name=name,
                 host=host,
                 port=port,
                 context=self._ctx,
+                server_listener=_first_viewer(self._viewer),
                 message_backlog_size=backlog_messages,  # about 2 s of a trial per viewer
             )
         except Exception as exc:  # the SDK raises RuntimeError for a taken port
@@ -128,6 +143,11 @@ class LiveServer:
                 self._channels["/scene"].log(self._scene[1], log_time=max(int(ts_ns), 0))
             except Exception:
                 self.failed += 1
+
+    def wait_for_viewer(self, timeout_s: float) -> bool:
+        """Block until a client has subscribed to a channel (a viewer is watching), at most
+        timeout_s [s]; True when one has."""
+        return self._viewer.wait(timeout_s)
 
     def new_session(self) -> None:
         """A new trial starts (its bus time starts again at 0): viewers reset their state."""

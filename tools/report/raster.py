@@ -97,6 +97,18 @@ def fig4_raster(
     coins_xy_m: tuple[tuple[float, float], ...] = (),
 ) -> Path:
     """Raster path and coins (left), optimal and naive speed along the path (right)."""
+    import matplotlib.pyplot as plt
+
+    fig = fig4_figure(cfg, cmp, coins_xy_m)
+    fig.savefig(path, dpi=120, bbox_inches="tight")  # the legend below the axes included
+    plt.close(fig)
+    return path
+
+
+def fig4_figure(
+    cfg: SeekerConfig, cmp: ProfileComparison, coins_xy_m: tuple[tuple[float, float], ...] = ()
+) -> Any:
+    """Fig. 4 as a matplotlib Figure (drawn; the left legend sits below the x label)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -119,7 +131,7 @@ def fig4_raster(
         f"raster: {ap.path.passes} passes, {ap.path.spacing_m * 1000:.1f} mm apart, "
         f"{ap.path.length_m:.2f} m"
     )
-    ax0.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=3)
+    legend = ax0.legend(fontsize=7, loc="upper center", ncol=3)
     s = np.linspace(0.0, ap.path.length_m, 4000)
     ax1.plot(s, np.minimum(ap.speed_limit(s), 2.0), color="0.6", lw=0.8, label="speed limit")
     for prof, label, color, j in (
@@ -136,9 +148,18 @@ def fig4_raster(
     ax1.grid(alpha=0.3)
     ax1.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    _below_xlabel(fig, ax0, legend)
+    return fig
+
+
+def _below_xlabel(fig: Any, ax: Any, legend: Any) -> None:
+    """Put ``legend`` just under the x label of ``ax`` (it clipped the label when placed at
+    a fixed offset below the axes)."""
+    fig.canvas.draw()
+    label = ax.xaxis.label.get_window_extent()
+    bottom = ax.transAxes.inverted().transform((0.0, label.y0))[1]
+    legend.set_bbox_to_anchor((0.5, bottom - 0.02), transform=ax.transAxes)
+    fig.canvas.draw()
 
 
 def _finite(x: Any) -> float | None:
