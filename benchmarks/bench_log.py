@@ -379,7 +379,8 @@ def campaign_rates(tmp: Path, workers: int, n_targets: int) -> tuple[float, floa
     (trials per minute over the whole campaign, worker start-up included; steady-state
     trials per minute, from the first result of each worker to the last result, from the
     result files' times)."""
-    from tools.campaign.run import plan_campaign, run_campaign
+    from tools.campaign.run import run_campaign
+    from tools.campaign.spec import plan_campaign
 
     plan = plan_campaign(
         ("optimal", "bang-bang", "certainty-equivalence"), n_targets, 1, 1, True, CFG

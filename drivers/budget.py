@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
+from typing import Any
 
 from drivers.config import PdoConfig, SeekerConfig
 from drivers.errors import ConfigError
@@ -105,6 +106,28 @@ class BusBudget:
     def fits(self) -> bool:
         """True when the cyclic worst-case load is within the limit."""
         return self.cyclic_percent <= self.limit_percent
+
+    def to_dict(self) -> dict[str, Any]:
+        """The budget as plain data (for ``--json``): loads in percent of the bitrate."""
+        return {
+            "bitrate": self.bitrate,
+            "period_ns": self.period_ns,
+            "cyclic_percent": round(self.cyclic_percent, 3),
+            "total_percent": round(self.total_percent, 3),
+            "limit_percent": self.limit_percent,
+            "fits": self.fits,
+            "rows": [
+                {
+                    "name": r.name,
+                    "cob_id": r.cob_id,
+                    "data_bytes": r.data_bytes,
+                    "kind": r.kind.value,
+                    "frames_per_s": r.frames_per_s,
+                    "bits_worst": r.bits_worst,
+                }
+                for r in self.rows
+            ],
+        }
 
     def table(self) -> str:
         """The budget as a fixed-width text table (for reports and ``seeker bus``)."""

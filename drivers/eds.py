@@ -32,7 +32,14 @@ from pathlib import Path
 
 from canopen.objectdictionary import ObjectDictionary
 
-from drivers.config import DATA_DIR, DriveConfig, PdoConfig, SeekerConfig, validate
+from drivers.config import (
+    DATA_DIR,
+    DriveConfig,
+    PdoConfig,
+    SeekerConfig,
+    check_relations,
+    read_config,
+)
 from drivers.errors import ConfigError
 from drivers.pdo import DataType, mapping_word
 
@@ -335,7 +342,7 @@ def _object_list(lines: list[str], name: str, indices: list[int]) -> None:
 
 def render_eds(cfg: SeekerConfig, device: str) -> str:
     """The EDS text of ``device`` ("shoulder", "elbow" or "sensor") for ``cfg``."""
-    cfg = validate(cfg)
+    cfg = check_relations(cfg)
     objs = entries(cfg, device)
     is_drive = device != "sensor"
     if is_drive:
@@ -460,8 +467,6 @@ def write_files(cfg: SeekerConfig, directory: Path = DATA_DIR) -> list[Path]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m drivers.eds [--write | --check] [--config FILE] [--dir DIR]``."""
-    from drivers.config import load_config
-
     p = argparse.ArgumentParser(prog="python -m drivers.eds", description=__doc__.splitlines()[0])
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--write", action="store_true", help="rewrite the EDS files")
@@ -471,7 +476,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--dir", default=str(DATA_DIR), help="directory of the EDS files")
     args = p.parse_args(argv)
     try:
-        cfg = load_config(args.config)
+        cfg = read_config(args.config)
         directory = Path(args.dir)
         if args.show:
             sys.stdout.write(render_eds(cfg, args.show))

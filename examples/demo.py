@@ -24,12 +24,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from drivers.config import SeekerConfig  # noqa: E402
-from tools.campaign.run import (  # noqa: E402
-    DEFAULT_POLICIES,
-    default_workers,
-    plan_campaign,
-    run_campaign,
-)
+from tools.campaign.run import default_workers, run_campaign  # noqa: E402
+from tools.campaign.spec import DEFAULT_POLICIES, plan_campaign  # noqa: E402
 from tools.report.campaign import make_report  # noqa: E402
 
 

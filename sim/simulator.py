@@ -39,12 +39,13 @@ import can
 import canopen
 
 from drivers.cia402 import DriveState
-from drivers.config import SeekerConfig, validate
+from drivers.config import SeekerConfig
 from drivers.eds import node_id_of, object_dictionary, render_eds
 from drivers.errors import BusError, FrameError, TrialError
 from drivers.nmt import HEARTBEAT_BASE, NMT_COB_ID, decode_nmt
 from drivers.robot import Robot, load_robot
 from drivers.sdo import eds_path as _eds_file
+from drivers.validation import validate
 from sim.arbitration import ArbitrationSettings
 from sim.arm import ArmSim
 from sim.bus_server import BusServer

@@ -151,7 +151,8 @@ def test_real_trials_on_a_real_cluster(cluster: Cluster, tmp_path: Path) -> None
     for m in mcaps:  # written by the workers, complete
         assert read_mcap(m).topic("/trial/summary")
     # the same campaign in this process gives the same results, trial for trial
-    from tools.campaign.run import plan_campaign, run_campaign
+    from tools.campaign.run import run_campaign
+    from tools.campaign.spec import plan_campaign
 
     cfg = SeekerConfig()
     local = tmp_path / "local"

@@ -29,7 +29,8 @@ def test_mean_sem() -> None:
 def test_campaign_and_report_agree_on_one_trial_per_policy(tmp_path: Path) -> None:
     from test_log_campaign import CFG, fake_trial
 
-    from tools.campaign.run import plan_campaign, run_campaign
+    from tools.campaign.run import run_campaign
+    from tools.campaign.spec import plan_campaign
     from tools.report.campaign import make_report
 
     plan = plan_campaign(("optimal", "bang-bang"), 1, 1, 2, True, CFG)

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from drivers.config import SeekerConfig, config_from_dict, load_config
+from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
+from drivers.validation import config_from_dict, load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 

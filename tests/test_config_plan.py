@@ -22,8 +22,9 @@ from control.plans import (
     search_kind,
     search_profile,
 )
-from drivers.config import SeekerConfig, load_config
+from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
+from drivers.validation import load_config
 from planner.cost import expected_time_s
 from planner.runout import runout_m
 from tools.cli import argtypes as at

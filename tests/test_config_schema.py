@@ -22,7 +22,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic.fields import FieldInfo
 
-from drivers.config import config_from_dict
 from drivers.config.schema import (
     DRIVE_NAMES,
     DRIVE_PDO_KEYS,
@@ -34,6 +33,7 @@ from drivers.config.schema import (
     SimControlConfig,
 )
 from drivers.errors import ConfigError
+from drivers.validation import config_from_dict
 
 
 @dataclass(frozen=True)

@@ -20,8 +20,9 @@ from control.pacing import RealtimeContext
 from control.telemetry import NullSink
 from drivers.bus import open_bus, socketcand_spec
 from drivers.cia402 import DriveState, Obj
-from drivers.config import ControlConfig, SeekerConfig, load_config
+from drivers.config import ControlConfig, SeekerConfig
 from drivers.errors import DeviceError, IdentityMismatchError
+from drivers.validation import load_config
 from sim.simulator import EmbeddedSimulator, run_embedded
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -20,9 +20,10 @@ from control.safety import StopReason
 from control.telemetry import NullSink
 from drivers.bus import open_bus, socketcand_spec
 from drivers.cia402 import DriveState
-from drivers.config import Identity, SeekerConfig, load_config
+from drivers.config import Identity, SeekerConfig
 from drivers.errors import DeviceError, IdentityMismatchError
 from drivers.probe import FindingKind, probe
+from drivers.validation import load_config
 from sim.simulator import EmbeddedSimulator, run_embedded
 from tools.trial.runner import TrialRequest, TrialResult, run_trial
 

@@ -399,7 +399,8 @@ def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from test_log_campaign import CFG as CAMPAIGN_CFG
     from test_log_campaign import POLICIES, fake_trial
 
-    from tools.campaign.run import plan_campaign, run_campaign
+    from tools.campaign.run import run_campaign
+    from tools.campaign.spec import plan_campaign
 
     out = tmp_path_factory.mktemp("faults_campaign")
     run_campaign(

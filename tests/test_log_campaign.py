@@ -22,17 +22,16 @@ from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from planner.cost import total_time_s
 from planner.policies import plan
-from tools.campaign.run import (
+from tools.campaign.run import parse_executor, run_campaign
+from tools.campaign.spec import (
     CampaignError,
     TrialSpec,
     load_plan,
     make_targets,
-    model_for,
-    parse_executor,
     parse_policies,
     plan_campaign,
-    run_campaign,
 )
+from tools.campaign.summary import model_for
 from tools.cli import main as cli_main
 from tools.recording.recorder import open_recorder
 

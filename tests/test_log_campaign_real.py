@@ -15,7 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from drivers.config import SeekerConfig, load_config
+from drivers.config import SeekerConfig
+from drivers.validation import load_config
 
 ROOT = Path(__file__).resolve().parents[1]
 IDEAL_LIKE = ROOT / "examples" / "ideal_like.toml"
@@ -27,7 +28,8 @@ PAPER_RATIO = {"bang-bang": 1.146447, "certainty-equivalence": math.sqrt(2.0)}
 @pytest.mark.slow
 @pytest.mark.parametrize("setup", ["default", "ideal-like"])
 def test_real_campaign_ratios_are_consistent_with_the_model(setup: str, tmp_path: Path) -> None:
-    from tools.campaign.run import plan_campaign, run_campaign
+    from tools.campaign.run import run_campaign
+    from tools.campaign.spec import plan_campaign
 
     cfg = SeekerConfig() if setup == "default" else load_config(IDEAL_LIKE)
     config_path = None if setup == "default" else str(IDEAL_LIKE)

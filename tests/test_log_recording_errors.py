@@ -22,7 +22,8 @@ from test_log_recorder import CFG, META, _cycle, _kin
 
 import tools.recording.mcap_file
 from control.telemetry import LogLevel
-from tools.campaign.run import TrialSpec, plan_campaign, run_campaign
+from tools.campaign.run import run_campaign
+from tools.campaign.spec import TrialSpec, plan_campaign
 from tools.recording.mcap_read import read_mcap
 from tools.recording.recorder import open_recorder
 

@@ -10,7 +10,8 @@ import pytest
 from test_log_campaign import CFG, POLICIES, fake_trial
 
 from planner.policies import plan
-from tools.campaign.run import load_plan, plan_campaign, run_campaign
+from tools.campaign.run import run_campaign
+from tools.campaign.spec import load_plan, plan_campaign
 from tools.cli import main as cli_main
 from tools.report.campaign import _series, make_report
 

@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from drivers.config import load_config
-from tools.campaign.run import plan_campaign, run_campaign
+from drivers.validation import load_config
+from tools.campaign.run import run_campaign
+from tools.campaign.spec import plan_campaign
 from tools.report.campaign import make_report
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -9,7 +9,7 @@ import pytest
 
 from control.area_trial import plan_area, random_coins_m
 from control.reference import Phase, ReferenceStreamer
-from drivers.config import load_config
+from drivers.validation import load_config
 from planner.localize import CoinLocator, DetectionGeometry, rectangle_support
 from planner.path_returns import StraightStreamer
 from planner.paths import RasterPath

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from control.area_trial import plan_area, random_coins_m
-from drivers.config import load_config
+from drivers.validation import load_config
 from tools.recording.mcap_read import read_mcap
 from tools.trial.raster import run_area_trial
 from tools.trial.runner import TrialRequest

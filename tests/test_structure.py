@@ -57,3 +57,144 @@ def test_no_function_is_longer_than_about_80_lines(package: str) -> None:
                 if n > MAX_FUNCTION_LINES:
                     long.append(f"{p.relative_to(ROOT)}:{node.lineno} {node.name} ({n} lines)")
     assert not long, "split these by concept:\n" + "\n".join(long)
+
+
+# --- the import graph (issue 22): no circles, imports inside functions included ---------------
+
+#: modules whose circles another change removes, each set commented with that change
+KNOWN_CIRCLES: tuple[frozenset[str], ...] = (
+    # removed by the one-plan-path change (issue 22 part B): LinePlan and AreaPlan
+    frozenset({"control.area_trial", "control.plans", "control.trial"}),
+)
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _sources() -> dict[str, tuple[str, bool]]:
+    """module name -> (its source, whether it is a package's __init__)."""
+    return {
+        _module_name(p): (p.read_text(encoding="utf-8"), p.name == "__init__.py")
+        for pkg in PACKAGES
+        for p in _modules(pkg)
+    }
+
+
+def _imported(node: ast.Import | ast.ImportFrom, here: str, is_package: bool) -> list[str]:
+    """Dotted names ``node`` imports (for ``from X import y``: ``X`` and ``X.y``)."""
+    if isinstance(node, ast.Import):
+        return [a.name for a in node.names]
+    base = node.module or ""
+    if node.level:
+        anchor = here.split(".") if is_package else here.split(".")[:-1]
+        anchor = anchor[: len(anchor) - (node.level - 1)]
+        base = ".".join([*anchor, *([base] if base else [])])
+    return [base, *(f"{base}.{a.name}" for a in node.names)]
+
+
+def import_graph(sources: dict[str, tuple[str, bool]]) -> dict[str, set[str]]:
+    """module -> the modules of ``sources`` it imports, at the top or inside a function."""
+    graph: dict[str, set[str]] = {}
+    for name, (text, is_package) in sources.items():
+        edges: set[str] = set()
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.Import | ast.ImportFrom):
+                for target in _imported(node, name, is_package):
+                    if target in sources and target != name:
+                        edges.add(target)
+        # `from pkg import mod` names pkg and pkg.mod: the edge is to the module
+        graph[name] = {t for t in edges if not any(u.startswith(f"{t}.") for u in edges)}
+    return graph
+
+
+def strongly_connected(graph: dict[str, set[str]]) -> list[set[str]]:
+    """The strongly connected components of more than one module (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    components: list[set[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = set()
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                comp.add(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                components.append(comp)
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return components
+
+
+def find_circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """One circle (a -> ... -> a) per strongly connected component of more than one module."""
+    return [_circle_in(graph, comp) for comp in strongly_connected(graph)]
+
+
+def _circle_in(graph: dict[str, set[str]], comp: set[str]) -> list[str]:
+    """A shortest circle through the component's first module (breadth first)."""
+    start = min(comp)
+    previous: dict[str, str] = {}
+    frontier = [start]
+    while frontier:
+        nxt = []
+        for v in frontier:
+            for w in sorted(graph[v] & comp):
+                if w == start:
+                    path = [v]
+                    while path[-1] != start:
+                        path.append(previous[path[-1]])
+                    return [start, *reversed(path[:-1]), start]
+                if w not in previous:
+                    previous[w] = v
+                    nxt.append(w)
+        frontier = nxt
+    raise AssertionError(f"no circle in the component {sorted(comp)}")
+
+
+def test_the_circle_finder_finds_a_planted_circle() -> None:
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a", "d"}, "d": set(), "e": set()}
+    assert find_circles(graph) == [["a", "b", "c", "a"]]
+    assert find_circles({"a": {"b"}, "b": set()}) == []
+
+
+def test_the_import_graph_holds_imports_inside_functions_and_relative_ones() -> None:
+    sources = {
+        "p": ("", True),
+        "p.a": ("import math\n\ndef f():\n    from p import b\n    return b\n", False),
+        "p.b": ("from .c import X\n", False),
+        "p.c": ("X = 1\n\nclass K:\n    def m(self):\n        import p.a\n", False),
+    }
+    graph = import_graph(sources)
+    assert graph == {"p": set(), "p.a": {"p.b"}, "p.b": {"p.c"}, "p.c": {"p.a"}}
+    assert find_circles(graph) == [["p.a", "p.b", "p.c", "p.a"]]
+
+
+def test_there_are_no_import_circles() -> None:
+    graph = import_graph(_sources())
+    circles = [
+        _circle_in(graph, comp)
+        for comp in strongly_connected(graph)
+        if not any(comp <= known for known in KNOWN_CIRCLES)
+    ]
+    assert not circles, "import circles:\n" + "\n".join(" -> ".join(c) for c in circles)

@@ -23,7 +23,8 @@ import pytest
 
 from control.loop import Pacing
 from drivers.bus import socketcand_spec
-from drivers.config import SeekerConfig, load_config
+from drivers.config import SeekerConfig
+from drivers.validation import load_config
 from sim.simulator import FrameLoss, run_embedded
 from tools.recording.mcap_read import read_mcap
 from tools.trial.runner import TrialRequest, TrialResult, run_trial

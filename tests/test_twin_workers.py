@@ -23,7 +23,8 @@ from control.telemetry import CycleRecord, NullSink
 from control.trial import prepare_trial
 from drivers.config import SeekerConfig
 from drivers.robot import load_robot
-from tools.campaign.run import TrialSpec, plan_campaign, run_campaign, run_real_trial
+from tools.campaign.run import run_campaign, run_real_trial
+from tools.campaign.spec import TrialSpec, plan_campaign
 from tools.trial.runner import TrialRequest, plan_line_trial, run_trial
 
 CFG = SeekerConfig()
@@ -148,7 +149,7 @@ def dying_trial(spec: TrialSpec) -> dict[str, Any]:
 
 
 def test_workers_that_keep_dying_end_the_campaign_with_a_clear_error(tmp_path: Path) -> None:
-    from tools.campaign.run import CampaignError
+    from tools.campaign.spec import CampaignError
 
     plan = plan_campaign(("optimal",), 6, 1, 1, True, CFG)
     with pytest.raises(CampaignError, match="keep dying"):

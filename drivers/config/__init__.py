@@ -7,13 +7,14 @@ out and a test keeps the two equal). A real arm is deployed by writing another T
 - :mod:`drivers.config.schema`: one pydantic dataclass per table, each constraint on its field
 - :mod:`drivers.config.relations`: what involves several keys, checked in one place
 - :mod:`drivers.config.loading`: TOML to a validated configuration, one-line errors
+  (:mod:`drivers.validation`, one level up, checks it against the devices and the arm)
 - :mod:`drivers.config.explain`: allowed values as text, docs/CONFIG.md
 
 Loading raises :class:`~drivers.errors.ConfigError` naming the full key
 (``nodes.shoulder.rated_torque_nm``), the value and what is allowed.
 """
 
-from drivers.config.loading import config_from_dict, load_config, option_error, validate
+from drivers.config.loading import check_relations, config_from_toml, option_error, read_config
 from drivers.config.schema import (
     DATA_DIR,
     DRIVE_NAMES,
@@ -50,10 +51,10 @@ __all__ = [
     "SeekerConfig",
     "SensorConfig",
     "SimControlConfig",
-    "config_from_dict",
+    "check_relations",
+    "config_from_toml",
     "default_drives",
     "drive_pdos",
-    "load_config",
     "option_error",
-    "validate",
+    "read_config",
 ]

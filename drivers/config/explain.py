@@ -110,7 +110,9 @@ def render() -> str:
     out += [
         "## Relations",
         "",
-        "Checked after every key is valid on its own (drivers/config/relations.py):",
+        "Checked after every key is valid on its own (drivers/config/relations.py; the PDO "
+        "mappings against the devices' dictionaries and the arm's reach and joint limits "
+        "in drivers/validation.py):",
         "",
     ]
     out += [f"- {r}" for r in RELATIONS]

@@ -5,7 +5,8 @@ PDOs follow its node id unless given; a PDO or identity table given in part take
 from the default). The schema validates every field at once; the first error becomes a
 :class:`~drivers.errors.ConfigError` with the full TOML key (``nodes.elbow.tpdo_motion.cob_id``,
 ``arm.max_joint_speed_rad_s[0]``), the value, what is allowed and, for an unknown key, the
-closest known one. Then :mod:`drivers.config.relations` checks what involves several keys.
+closest known one. Then :mod:`drivers.config.relations` checks what involves several keys
+(:mod:`drivers.validation` adds the devices' dictionaries and the arm).
 """
 
 from __future__ import annotations
@@ -203,26 +204,29 @@ def option_error(exc: ValidationError, model: type, options: dict[str, str]) -> 
 # --------------------------------------------------------------------------- entry points
 
 
-def validate(cfg: SeekerConfig, *, kinematics: bool = True) -> SeekerConfig:
-    """The relations of an already built configuration (fields are checked when it is
-    built). Raises ConfigError naming the key; returns cfg."""
-    return relations.check(cfg, kinematics=kinematics)
+def check_relations(cfg: SeekerConfig) -> SeekerConfig:
+    """The relations of an already built configuration that the description checks by
+    itself (fields are checked when it is built; :func:`drivers.validation.validate` adds
+    the devices and the arm). Raises ConfigError naming the key; returns cfg."""
+    return relations.check(cfg)
 
 
-def config_from_dict(data: dict[str, Any], base_dir: str = ".") -> SeekerConfig:
-    """Build and validate a SeekerConfig from a parsed TOML document."""
+def config_from_toml(data: dict[str, Any], base_dir: str = ".") -> SeekerConfig:
+    """A SeekerConfig from a parsed TOML document: every field, and the relations among
+    them (:func:`check_relations`)."""
     doc = _document(data, base_dir)
     try:
         cfg = _ADAPTER.validate_python(doc)
     except ValidationError as exc:
         raise _from_validation(exc, doc) from None
-    return validate(cfg)
+    return check_relations(cfg)
 
 
-def load_config(path: str | Path | None = None) -> SeekerConfig:
-    """Load and validate a TOML configuration; None gives the simulator's defaults."""
+def read_config(path: str | Path | None = None) -> SeekerConfig:
+    """Read a TOML configuration (:func:`config_from_toml`); None gives the simulator's
+    defaults. :func:`drivers.validation.load_config` also checks the devices and the arm."""
     if path is None:
-        return validate(SeekerConfig())
+        return check_relations(SeekerConfig())
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8-sig")
@@ -233,4 +237,4 @@ def load_config(path: str | Path | None = None) -> SeekerConfig:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError("--config", str(p), f"not valid TOML: {exc}") from None
-    return config_from_dict(data, base_dir=str(p.resolve().parent))
+    return config_from_toml(data, base_dir=str(p.resolve().parent))

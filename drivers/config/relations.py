@@ -1,26 +1,22 @@
-"""Relations between fields and tables of a configuration: the one place they are checked.
+"""Relations between fields and tables of a configuration: the one place they are stated.
 
 The schema (:mod:`drivers.config.schema`) checks each field on its own; :func:`check`
-checks what involves several: node ids, COB-IDs, PDO mappings against the devices'
-dictionaries, timeouts against the period and the producers, the arm's joint limits against
-the start pose, and the path against the arm's reach. Each failure is a
-:class:`~drivers.errors.ConfigError` naming the full key (``nodes.elbow.tpdo_motion.cob_id``,
-``arm.joint_limits_rad[1]``), the value and what is allowed. :data:`RELATIONS` lists them
-for docs/CONFIG.md.
+checks what involves several and needs nothing but the description: node ids, COB-IDs, the
+size of PDO mappings, timeouts against the period and the producers, and the path's own
+geometry. The relations that need what the configuration describes (the devices'
+dictionaries, the arm's URDF) are checked one level up, by :mod:`drivers.validation`, before
+any command opens a bus. Each failure is a :class:`~drivers.errors.ConfigError` naming the
+full key (``nodes.elbow.tpdo_motion.cob_id``, ``arm.joint_limits_rad[1]``), the value and
+what is allowed. :data:`RELATIONS` lists them all for docs/CONFIG.md.
 """
 
 from __future__ import annotations
 
-import contextlib
-import functools
-import itertools
 import math
-import os
-import sys
 from collections.abc import Iterator
 
 from drivers.config.schema import DRIVE_PDO_KEYS, SeekerConfig
-from drivers.errors import ConfigError, TrialError
+from drivers.errors import ConfigError
 
 #: the relations, as docs/CONFIG.md states them
 RELATIONS: tuple[str, ...] = (
@@ -96,17 +92,14 @@ def check_cob_ids(cfg: SeekerConfig) -> None:
 
 
 def check_pdo_mappings(cfg: SeekerConfig) -> None:
-    """At most 64 bits each, of objects (with their sizes) the device dictionary has."""
+    """At most 64 bits each (that the device dictionary has the objects, with their sizes, is
+    checked by :mod:`drivers.validation`)."""
     pdos = [(f"nodes.{d.name}.{k}", getattr(d, k)) for d in cfg.drives for k in DRIVE_PDO_KEYS]
     pdos.append(("sensor.tpdo_input", cfg.sensor.tpdo_input))
     for key, pdo in pdos:
         bits = sum(b for _, _, b in pdo.mapping)
         if bits > 64:
             _fail(f"{key}.mapping", [list(e) for e in pdo.mapping], f"at most 64 bits (has {bits})")
-    from drivers import eds  # the dictionaries of the devices (eds imports this package)
-
-    for device in (*(d.name for d in cfg.drives), "sensor"):
-        eds.entries(cfg, device)  # ConfigError naming <device>.<pdo>.mapping otherwise
 
 
 def check_timing(cfg: SeekerConfig) -> None:
@@ -166,39 +159,6 @@ def path_start_m(cfg: SeekerConfig) -> tuple[float, float]:
     return p.polyline_m[0]
 
 
-Piece = tuple[str, tuple[tuple[float, float], tuple[float, float]]]
-
-
-def _pieces(cfg: SeekerConfig) -> list[Piece]:
-    """Points and straight pieces bounding the path geometry, each with the key it comes
-    from (a raster: its rectangle's sides)."""
-    p = cfg.path
-    if p.kind == "line":
-        return [
-            ("path.start_m", (p.start_m, p.start_m)),
-            ("path.end_m", (p.end_m, p.end_m)),
-            ("path.start_m", (p.start_m, p.end_m)),
-        ]
-    if p.kind == "raster":
-        (x0, y0), (w, h) = p.raster_origin_m, p.raster_size_m
-        y0 -= p.raster_lead_in_m
-        h += p.raster_lead_in_m
-        c = [(x0, y0), (x0 + w, y0), (x0 + w, y0 + h), (x0, y0 + h)]
-        return [("path.raster_origin_m", (c[i], c[(i + 1) % 4])) for i in range(4)]
-    pts = p.polyline_m
-    out: list[Piece] = [(f"path.polyline_m[{i}]", (q, q)) for i, q in enumerate(pts)]
-    out += [(f"path.polyline_m[{i}]", (a, b)) for i, (a, b) in enumerate(itertools.pairwise(pts))]
-    return out
-
-
-def _dist_to_segment(a: tuple[float, float], b: tuple[float, float]) -> float:
-    ax, ay = a
-    dx, dy = b[0] - ax, b[1] - ay
-    n2 = dx * dx + dy * dy
-    t = 0.0 if n2 == 0 else max(0.0, min(1.0, -(ax * dx + ay * dy) / n2))
-    return math.hypot(ax + t * dx, ay + t * dy)
-
-
 def check_path(cfg: SeekerConfig) -> None:
     """Path geometry on its own (no arm needed)."""
     p = cfg.path
@@ -237,93 +197,13 @@ def check_path(cfg: SeekerConfig) -> None:
                 _fail(f"path.polyline_m[{i + 1}]", list(b), "a point other than the one before")
 
 
-@functools.lru_cache(maxsize=16)
-def _link_lengths(urdf: str, mtime_ns: int, tool_frame: str) -> tuple[float, float]:
-    """Link lengths [m] of the URDF (cached per file version and tool frame)."""
-    from drivers.config.schema import ArmConfig
-    from drivers.robot import load_robot  # robot imports this package
-
-    del mtime_ns  # a cache key only: the file's version
-    arm = ArmConfig(urdf=urdf, tool_frame=tool_frame)
-    with _quiet_stderr():  # the URDF parser prints its own lines; the error says it all
-        return load_robot(SeekerConfig(arm=arm)).link_lengths_m
-
-
-@contextlib.contextmanager
-def _quiet_stderr() -> Iterator[None]:
-    """File descriptor 2 to /dev/null (C++ libraries write there directly)."""
-    sys.stderr.flush()
-    saved = os.dup(2)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 2)
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        os.close(devnull)
-
-
-def check_kinematics(cfg: SeekerConfig) -> None:
-    """Joint limits ordered and containing the start pose; the path within the arm's reach."""
-    for i, (lo, hi) in enumerate(cfg.arm.joint_limits_rad):
-        if not lo < hi:
-            _fail(
-                f"arm.joint_limits_rad[{i}]",
-                [lo, hi],
-                "an ordered pair [lower, upper], lower < upper",
-            )
-    path = cfg.urdf_path()
-    try:
-        mtime = path.stat().st_mtime_ns
-    except OSError:
-        mtime = -1
-    l1, l2 = _link_lengths(str(path.resolve()), mtime, cfg.arm.tool_frame)
-    inner, outer = abs(l1 - l2), l1 + l2
-    for where, (a, b) in _pieces(cfg):
-        near = _dist_to_segment(a, b)
-        far = max(math.hypot(*a), math.hypot(*b))
-        if near < inner or far > outer:
-            value = list(a) if a == b else [list(a), list(b)]
-            _fail(
-                where,
-                value,
-                f"a path inside the arm's reach, {inner:.3f} .. {outer:.3f} m from the base "
-                f"(this spans {near:.3f} .. {far:.3f} m)",
-            )
-    x, y = path_start_m(cfg)
-    q = _ik(l1, l2, x, y, cfg.arm.elbow_sign)
-    for i, qi in enumerate(q):
-        lo, hi = cfg.arm.joint_limits_rad[i]
-        if not lo <= qi <= hi:
-            _fail(
-                f"arm.joint_limits_rad[{i}]",
-                [lo, hi],
-                f"limits containing the start pose: the path starts at ({x:g}, {y:g}) m, "
-                f"joint {i + 1} at {qi:.4f} rad (arm.elbow_sign {cfg.arm.elbow_sign})",
-            )
-
-
-def _ik(l1: float, l2: float, x: float, y: float, elbow: int) -> tuple[float, float]:
-    """Two-link inverse kinematics (the convention of drivers.robot.Robot.ik)."""
-    c2 = (x * x + y * y - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-    q2 = elbow * math.acos(max(-1.0, min(1.0, c2)))
-    q1 = math.atan2(y, x) - math.atan2(l2 * math.sin(q2), l1 + l2 * math.cos(q2))
-    return math.atan2(math.sin(q1), math.cos(q1)), q2
-
-
-def check(cfg: SeekerConfig, *, kinematics: bool = True) -> SeekerConfig:
-    """Every relation; raises ConfigError naming the first key that breaks one. Returns cfg.
-
-    kinematics=False skips the checks that load the URDF (the simulator's own setup)."""
+def check(cfg: SeekerConfig) -> SeekerConfig:
+    """Every relation the description checks by itself (:mod:`drivers.validation` adds the
+    devices' dictionaries and the arm); raises ConfigError naming the first key that breaks
+    one. Returns cfg."""
     check_node_ids(cfg)
     check_cob_ids(cfg)
     check_pdo_mappings(cfg)
     check_timing(cfg)
     check_path(cfg)
-    if kinematics:
-        try:
-            check_kinematics(cfg)
-        except TrialError as exc:  # an unusable URDF
-            raise ConfigError("arm.urdf", cfg.arm.urdf, str(exc)) from None
     return cfg

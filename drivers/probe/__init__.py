@@ -60,7 +60,6 @@ from drivers.probe.scan import confirm_missing, scan, wake
 from drivers.probe.scan import listen_s as heartbeat_window_s
 from drivers.probe.traffic import (
     LISTEN_FIRST_S,
-    budget_dict,
     budget_findings,
     foreign_findings,
     listen_for_producers,
@@ -88,7 +87,6 @@ __all__ = [
     "PdoSlot",
     "ProbeReport",
     "Severity",
-    "budget_dict",
     "check_nodes",
     "decode_mapping_entry",
     "encode_mapping_entry",

@@ -144,13 +144,11 @@ class ProbeReport:
         return {f.kind for f in self.findings}
 
     def to_dict(self) -> dict[str, Any]:
-        from drivers.probe.traffic import budget_dict
-
         return {
             "ok": self.ok,
             "nodes": [n.to_dict() for n in self.nodes],
             "findings": [f.to_dict() for f in self.findings],
-            "budget": budget_dict(self.budget),
+            "budget": self.budget.to_dict(),
             "traffic": {f"0x{cob:03X}": n for cob, n in sorted(self.traffic.items())},
             "wrote": list(self.wrote),
         }

@@ -14,7 +14,6 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Iterable
-from typing import Any
 
 import canopen
 
@@ -90,29 +89,6 @@ def foreign_findings(
             )
         )
     return out
-
-
-def budget_dict(budget: BusBudget) -> dict[str, Any]:
-    """The budget as plain data (for ``--json``): loads in percent of the bitrate."""
-    return {
-        "bitrate": budget.bitrate,
-        "period_ns": budget.period_ns,
-        "cyclic_percent": round(budget.cyclic_percent, 3),
-        "total_percent": round(budget.total_percent, 3),
-        "limit_percent": budget.limit_percent,
-        "fits": budget.fits,
-        "rows": [
-            {
-                "name": r.name,
-                "cob_id": r.cob_id,
-                "data_bytes": r.data_bytes,
-                "kind": r.kind.value,
-                "frames_per_s": r.frames_per_s,
-                "bits_worst": r.bits_worst,
-            }
-            for r in budget.rows
-        ],
-    }
 
 
 def budget_findings(budget: BusBudget) -> list[Finding]:

@@ -32,21 +32,18 @@ import ctypes.util
 import os
 import signal
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
 from multiprocessing import get_context
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from tools.campaign import store as campaign_store
+from tools.campaign.spec import CampaignError, RunFn, TrialSpec
 
-if TYPE_CHECKING:
-    from tools.campaign.run import TrialSpec
-
-RunFn = Callable[["TrialSpec"], dict[str, Any]]
 #: (spec, result or None, error text) as it comes back from a worker
-Raw = tuple["TrialSpec", dict[str, Any] | None, str]
+Raw = tuple[TrialSpec, dict[str, Any] | None, str]
 
 
 @dataclass(frozen=True)
@@ -107,8 +104,6 @@ def _kill_workers(pool: ProcessPoolExecutor) -> None:
 
 def iter_pool(run_fn: RunFn, specs: list[TrialSpec], workers: int) -> Iterator[TrialDone]:
     """The trials on ``workers`` long-lived worker processes (see the module docstring)."""
-    from tools.campaign.run import CampaignError
-
     queue: collections.deque[TrialSpec] = collections.deque(specs)
     attempts: dict[str, int] = {}
     barren = 0  # pools in a row that broke before a single trial came back from a worker
@@ -183,8 +178,6 @@ def _requeue(
 
 def iter_dask(run_fn: RunFn, specs: list[TrialSpec], address: str) -> Iterator[TrialDone]:
     """The trials as tasks of the Dask cluster at ``address`` (tcp://HOST:PORT)."""
-    from tools.campaign.run import CampaignError
-
     try:
         from distributed import Client
         from distributed import as_completed as dask_completed

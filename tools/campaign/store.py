@@ -11,6 +11,8 @@ summaries through the same functions. Local writes are atomic (a temporary file 
 from __future__ import annotations
 
 import contextlib
+import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator
@@ -99,3 +101,20 @@ def local_file_for(address: str) -> Iterator[str]:
     finally:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+
+
+def _jsonable(x: Any) -> Any:
+    """x with non-finite floats as None (strict JSON has no NaN)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def write_json(address: str | Path, data: Any) -> None:
+    """data as strict JSON at address (non-finite floats as null), atomically when local."""
+    text = json.dumps(_jsonable(data), indent=1, default=str, allow_nan=False)
+    write_text(str(address), text)

@@ -96,8 +96,8 @@ def _check_options(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from drivers.budget import budget_from_config
-    from drivers.config import load_config
     from drivers.errors import ConfigError
+    from drivers.validation import load_config
     from sim.arbitration import ArbitrationSettings
     from sim.bus_server import BusServer
 

@@ -19,8 +19,9 @@ import can.cli
 from pydantic import ValidationError
 
 from drivers.bus import SOCKETCAND, BusSpec, bus_spec_from_config
-from drivers.config import BusConfig, SeekerConfig, load_config, option_error
+from drivers.config import BusConfig, SeekerConfig, option_error
 from drivers.errors import ConfigError
+from drivers.validation import load_config
 
 #: python-can's option destinations that go into can.Bus(...) as keyword arguments
 _BUS_KEYWORDS = ("fd", "data_bitrate", "timing")

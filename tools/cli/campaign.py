@@ -130,8 +130,9 @@ def _run(args: argparse.Namespace) -> int:
     import sys
 
     from control.plans import line_plan, search_kind
-    from drivers.config import load_config
-    from tools.campaign.run import parse_executor, parse_policies, plan_campaign, run_campaign
+    from drivers.validation import load_config
+    from tools.campaign.run import parse_executor, run_campaign
+    from tools.campaign.spec import parse_policies, plan_campaign
 
     parse_executor(args.executor)
     run_fn = _live_run_fn(args)
@@ -183,7 +184,8 @@ def _live_run_fn(args: argparse.Namespace) -> Callable[..., Any] | None:
     import functools
 
     from drivers.errors import ConfigError
-    from tools.foxglove.live import campaign_trial, parse_address
+    from tools.campaign.run import run_live_trial
+    from tools.foxglove.live import parse_address
 
     parse_address(args.live)
     if args.workers is None:  # the live view shows one trial at a time
@@ -191,7 +193,7 @@ def _live_run_fn(args: argparse.Namespace) -> Callable[..., Any] | None:
     if args.workers != 1 or args.executor != "local":
         raise ConfigError("--live", args.live, "one local worker (--workers 1)")
     print(f"seeker campaign: live view on ws://{args.live} while each trial runs", flush=True)
-    return functools.partial(campaign_trial, args.live)
+    return functools.partial(run_live_trial, args.live)
 
 
 def _fmt(x: object, digits: int = 4) -> str:

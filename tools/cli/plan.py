@@ -153,7 +153,8 @@ def _path_options(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.config import SeekerConfig, load_config
+    from drivers.config import SeekerConfig
+    from drivers.validation import load_config
     from planner.density import Density, load_csv
     from tools.cli.plan_settings import check_options, plot_file, resolve
 

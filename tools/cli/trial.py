@@ -11,8 +11,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+from typing import TYPE_CHECKING
 
 from tools.cli import argtypes as at
+
+if TYPE_CHECKING:
+    from tools.recording.recorder import Publisher
 
 HELP = "run one search trial: bring-up, optimal search, Ruckig return, safety (1 kHz)"
 
@@ -129,10 +133,10 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
-        return _run(args)
+        return _run(args, live)
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, live: Publisher | None = None) -> int:
     import sys
 
     from control.loop import Pacing
@@ -147,7 +151,7 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError(
             "--twin", True, "the embedded simulator only: drop the bus options (-i/--port ...)"
         )
-    area_code = dispatch(args)  # a raster trial runs there; None: the line trial below
+    area_code = dispatch(args, live)  # a raster trial runs there; None: the line trial below
     if area_code is not None:
         return area_code
     if not math.isfinite(args.coin):
@@ -191,7 +195,7 @@ def _run(args: argparse.Namespace) -> int:
         sim_config_path=args.sim_config,
         twin=args.twin,
     )
-    result = run_trial(req, config_path=args.config, prompt=prompt)
+    result = run_trial(req, config_path=args.config, prompt=prompt, live=live)
     d = result.to_json_dict()
     print(json.dumps(d) if args.json else _text(d))
     if not result.stop_reason.completed:

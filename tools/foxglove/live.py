@@ -244,37 +244,12 @@ class SimLiveView:
         self.server.stop()
 
 
-# --------------------------------------------------------------------------- the process's view
-
-_active: LiveServer | None = None
-
-
-def active() -> LiveServer | None:
-    """The live view of this process, if one is serving (tools.trial.runner feeds it)."""
-    return _active
-
-
 @contextlib.contextmanager
 def serving(address: str) -> Iterator[LiveServer]:
-    """Serve the live view at address while the block runs: every trial run in this process
-    meanwhile (``seeker trial --live``) publishes on it."""
-    global _active
+    """Serve the live view at address while the block runs (``seeker trial --live`` hands it
+    to the trial it runs)."""
     server = LiveServer(address)
-    _active = server
     try:
         yield server
     finally:
-        _active = None
         server.stop()
-
-
-def campaign_trial(address: str, spec: Any) -> dict[str, Any]:
-    """A campaign's run_fn with the live view: the worker process serves address (started at
-    its first trial, kept for the next ones) while it runs the trial as usual."""
-    global _active
-    if _active is None:
-        _active = LiveServer(address)
-    from tools.campaign.run import run_real_trial
-
-    _active.new_session()
-    return run_real_trial(spec)

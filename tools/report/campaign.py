@@ -20,16 +20,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from drivers.config import SeekerConfig, load_config
-from tools.campaign.run import (
-    CampaignError,
-    CampaignPlan,
-    load_plan,
-    load_results,
-    model_for,
-    summarise,
-)
+from drivers.config import SeekerConfig
+from drivers.validation import load_config
+from tools.campaign.spec import CampaignError, CampaignPlan, load_plan, load_results
 from tools.campaign.stats import mean_sem
+from tools.campaign.summary import model_for, summarise
 
 COLORS = {
     "optimal": "tab:red",

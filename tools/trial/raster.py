@@ -16,6 +16,7 @@ from control.area_trial import random_coins_m
 from control.telemetry import TelemetrySink
 from drivers.errors import ConfigError
 from tools.cli.argtypes import int_in, point
+from tools.recording.recorder import Publisher
 from tools.trial.runner import Prompt, TrialRequest, TrialResult, run_trial
 
 
@@ -26,11 +27,16 @@ def run_area_trial(
     config_path: str | None = None,
     prompt: Prompt | None = None,
     sink: TelemetrySink | None = None,
+    live: Publisher | None = None,
 ) -> TrialResult:
     """Run one raster trial with the coin at coin_xy_m [m] (req.coin_s_m is ignored; the
     result's coin_s_m is the predicted detection arc length). Errors as run_trial."""
     return run_trial(
-        replace(req, coin_xy_m=coin_xy_m), config_path=config_path, prompt=prompt, sink=sink
+        replace(req, coin_xy_m=coin_xy_m),
+        config_path=config_path,
+        prompt=prompt,
+        sink=sink,
+        live=live,
     )
 
 
@@ -63,9 +69,9 @@ def add_area_arguments(parser: Any) -> None:
     )
 
 
-def dispatch(args: Any) -> int | None:
-    """Run the area trial of ``seeker trial`` when the path is a raster; None for the line
-    (after checking that --coin was given)."""
+def dispatch(args: Any, live: Publisher | None = None) -> int | None:
+    """Run the area trial of ``seeker trial`` (with the live view ``live``) when the path is a
+    raster; None for the line (after checking that --coin was given)."""
     import json
     import sys
 
@@ -116,7 +122,7 @@ def dispatch(args: Any) -> int | None:
         seed=args.seed,
         twin=getattr(args, "twin", False),
     )
-    result = run_area_trial(req, coin, config_path=args.config, prompt=prompt)
+    result = run_area_trial(req, coin, config_path=args.config, prompt=prompt, live=live)
     d = result.to_json_dict()
     d["coin_xy_m"] = list(coin)
     d["path"] = kind

@@ -45,10 +45,12 @@ from control.trial import (
 )
 from drivers.bus import BusSpec, open_bus, socketcand_spec
 from drivers.cia301 import connect_network, release_network, resume_network
-from drivers.config import SeekerConfig, load_config, validate
+from drivers.config import SeekerConfig
 from drivers.errors import BusError, ConfigError, DeviceError
 from drivers.robot import Robot, load_robot
+from drivers.validation import load_config, validate
 from sim.simulator import FrameLoss
+from tools.recording.recorder import Publisher, install_signal_finaliser, open_recorder
 
 #: how long the embedded simulator may take to print its ready line [s]
 SIM_START_TIMEOUT_S = 60.0
@@ -407,10 +409,12 @@ def run_trial(
     config_path: str | None = None,
     prompt: Prompt | None = None,
     sink: TelemetrySink | None = None,
+    live: Publisher | None = None,
 ) -> TrialResult:
     """Run one trial (see the module docstring). Raises TrialError/ConfigError for bad input
     before anything moves, BusError/DeviceError when the bus or a device fails bring-up.
-    ``sink``: an extra telemetry sink (tests, live views); with --out both receive it all.
+    ``sink``: an extra telemetry sink (tests); with --out both receive it all. ``live``: the
+    live view (``--live``) the recorder's writer thread also publishes every message to.
     A request with coin_xy_m runs the area (raster) trial with the coin at that point."""
     cfg = validate(req.config)
     sim_cfg, sim_config_path = cfg, config_path
@@ -439,12 +443,7 @@ def run_trial(
                 "real hardware needs an operator prompt: run it from `seeker trial`",
             )
         recorder = None
-        from tools.foxglove.live import active as active_live_view
-
-        live = active_live_view()  # seeker trial/campaign --live
         if req.out_path or live is not None:
-            from tools.recording.recorder import install_signal_finaliser, open_recorder
-
             recorder = open_recorder(
                 req.out_path,
                 cfg,
