@@ -92,8 +92,8 @@ def test_report_model_is_the_mean_of_the_trials_own_predictions(small_campaign: 
 
 
 def test_fig3b_model_curve_passes_through_every_trials_prediction(small_campaign: Path) -> None:
-    from drivers.config import load_config
-    from tools.campaign.run import load_plan
+    from drivers.validation import load_config
+    from tools.campaign.spec import load_plan
     from tools.report.campaign import model_curve
 
     plan = load_plan(small_campaign)
@@ -470,7 +470,7 @@ def test_a_raster_trials_report_rounds_the_coin_for_people(tmp_path: Path) -> No
 
 
 def test_fig4_legend_sits_below_the_x_label() -> None:
-    from drivers.config import load_config
+    from drivers.validation import load_config
     from tools.report.raster import compare_profiles, fig4_figure
 
     cfg = load_config(ROOT / "configs" / "raster.toml")
