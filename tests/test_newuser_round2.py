@@ -507,3 +507,32 @@ def test_dump_shows_simulation_control_real32_writes_as_numbers() -> None:
         sim.send_signal(signal.SIGINT)
         sim.communicate(timeout=30)
     assert line.rstrip().endswith("(-0.2)"), line
+
+
+# --------------------------------------------------------------------------- item 8
+
+
+@pytest.mark.parametrize(
+    ("argv", "line"),
+    [
+        (["plan", "--path", "raster"], "seeker plan: planning the raster search"),
+        (
+            ["trial", "--config", "configs/raster.toml", "--coin-xy", "-0.04,0.405", "--twin"],
+            "seeker trial: planning the area search over the raster",
+        ),
+    ],
+)
+def test_a_long_computation_says_first_what_it_computes(argv: list[str], line: str) -> None:
+    merged = subprocess.run(
+        [SEEKER, *argv],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        timeout=240,
+    )
+    assert merged.returncode in (0, 1), merged.stdout
+    assert merged.stdout.splitlines()[0].startswith(line), merged.stdout[:500]
+    quiet = seeker(*argv, "--json")  # stdout stays the result alone
+    json.loads(quiet.stdout)
+    assert line in quiet.stderr

@@ -257,6 +257,10 @@ def _run_path(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
             "only; drop --policy or --path"
         )
     normal = args.normal_accel if args.normal_accel is not None else cfg.path.normal_accel_mps2
+    if args.path == "raster":
+        from tools.cli.progress import working
+
+        working("plan", "planning the raster search (the optimizer along every pass; seconds)")
     path, info = _path_for(args, cfg)
     if density is not None and abs(density.length_m - path.length_m) > 1e-6:
         raise PlanningError(

@@ -120,6 +120,9 @@ def dispatch(args: Any, live: Publisher | None = None) -> int | None:
         seed=args.seed,
         twin=getattr(args, "twin", False),
     )
+    from tools.cli.progress import working
+
+    working("trial", "planning the area search over the raster (the optimizer and every return)")
     result = run_area_trial(req, coin, config_path=args.config, prompt=prompt, live=live)
     d = result.to_json_dict()
     d["coin_xy_m"] = list(coin)
