@@ -40,7 +40,8 @@ import can  # noqa: E402
 from drivers.config import SeekerConfig  # noqa: E402
 from drivers.robot import load_robot  # noqa: E402
 from sim.arm import ArmSim  # noqa: E402
-from sim.simulator import Simulator, run_embedded  # noqa: E402
+from sim.embedded import run_embedded  # noqa: E402
+from sim.simulator import Simulator  # noqa: E402
 
 CFG = SeekerConfig()
 PERIOD_S = CFG.control.period_ns * 1e-9

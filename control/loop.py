@@ -43,6 +43,8 @@ from __future__ import annotations
 
 import contextlib
 import math
+import signal
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -685,9 +687,6 @@ class ControlLoop:
         Only in the main thread of a process that does not ignore SIGINT (the CLI's own):
         elsewhere (a Dask worker's thread, a campaign's worker process) it changes nothing
         and whoever owns the process decides when the trial stops."""
-        import signal
-        import threading
-
         if (
             threading.current_thread() is not threading.main_thread()
             or signal.getsignal(signal.SIGINT) is signal.SIG_IGN

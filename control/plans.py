@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 from drivers.config import PathConfig, SeekerConfig
 from drivers.errors import ConfigError, TrialError
 from planner.errors import PlanningError
+from planner.names import RADIUS_OPTIMAL
 from planner.paths import LinePath, Path, fillet_polyline, raster
 from planner.policies import Policy, parse_policy, plan
 from planner.profiles import Profile
@@ -26,9 +27,6 @@ from planner.solve import Solver, solve
 if TYPE_CHECKING:
     from control.area_trial import AreaPlan
 
-#: the trial policy that runs the planner's optimum for the finite sensing radius and the
-#: Ruckig return (issue 7 item 5) instead of the paper's closed form
-RADIUS_OPTIMAL = "radius-optimal"
 #: detection instants sampled by the runout check
 RUNOUT_SAMPLES = 101
 #: the search paths a trial runs (polyline: planned by ``seeker plan --path polyline`` only)

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 from enum import Enum, IntEnum
 from pathlib import Path
 
+import canopen
 from canopen.objectdictionary import ObjectDictionary
 
 from drivers.config import (
@@ -429,8 +430,6 @@ def node_id_of(cfg: SeekerConfig, device: str) -> int:
 
 def object_dictionary(cfg: SeekerConfig, device: str) -> ObjectDictionary:
     """canopen's object dictionary of the rendered EDS, for the device's node id."""
-    import canopen
-
     source = io.StringIO(render_eds(cfg, device))
     source.name = f"seeker_{device}.eds"  # canopen picks the parser by the suffix
     return canopen.import_od(source, node_id_of(cfg, device))

@@ -16,9 +16,9 @@ with √(A·L), accelerations with A:
 from __future__ import annotations
 
 import math
-from enum import StrEnum
 
 from planner.errors import PlanningError
+from planner.names import Policy
 from planner.profiles import Profile, chain_segments
 
 SQRT2 = math.sqrt(2.0)
@@ -28,12 +28,6 @@ RETURN_CONSTANT = 1.0 + SQRT2
 OPTIMAL_SWITCH_FRACTION = 3.0 - 2.0 * SQRT2
 #: expected cost J* of the optimal policy in units of √(L/A)
 OPTIMAL_EXPECTED_TIME = 2.0 * (2.0 + SQRT2) / 3.0
-
-
-class Policy(StrEnum):
-    OPTIMAL = "optimal"
-    BANG_BANG = "bang-bang"
-    CERTAINTY_EQUIVALENCE = "certainty-equivalence"
 
 
 def parse_policy(name: str) -> Policy:

@@ -18,21 +18,19 @@ the wire and in the in-process twin (tools/trial/twin.py). :class:`FrameLoss` is
 frame-loss fault of the bus model that starts at the first commanded torque, for the same
 reason.
 
-:func:`run_embedded` serves the socketcand bus with the simulator attached in-process (the
-default of ``seeker sim``); :meth:`Simulator.attach` joins another bus (e.g. ``socketcan`` on
-``vcan0``) with a receive thread.
+:func:`sim.embedded.run_embedded` serves the socketcand bus with the simulator attached
+in-process (the default of ``seeker sim``); :meth:`Simulator.attach` joins another bus (e.g.
+``socketcan`` on ``vcan0``) with a receive thread.
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from types import TracebackType
 from typing import Any, Protocol
 
 import can
@@ -46,9 +44,7 @@ from drivers.nmt import HEARTBEAT_BASE, NMT_COB_ID, decode_nmt
 from drivers.robot import Robot, load_robot
 from drivers.sdo import eds_path as _eds_file
 from drivers.validation import validate
-from sim.arbitration import ArbitrationSettings
 from sim.arm import ArmSim
-from sim.bus_server import BusServer
 from sim.drive import DriveFault, SimDrive
 from sim.node import SimNode, load_od
 from sim.sensor import InductiveSensor
@@ -540,74 +536,3 @@ class Simulator:
                 sync_count=self.sync_count,
                 sensor_edges=len(self.sensor.edges),
             )
-
-
-class EmbeddedSimulator:
-    """A bus server with the simulator attached in-process (``seeker sim``'s default)."""
-
-    def __init__(self, server: BusServer, simulator: Simulator, bus: can.BusABC) -> None:
-        self.server = server
-        self.simulator = simulator
-        self._bus = bus
-
-    @property
-    def port(self) -> int:
-        return self.server.port
-
-    def stop(self) -> None:
-        """Stop the simulator's threads, detach it and stop the server."""
-        self.simulator.stop()
-        with contextlib.suppress(Exception):
-            self._bus.shutdown()
-        self.server.stop()
-
-    def __enter__(self) -> EmbeddedSimulator:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.stop()
-
-
-def run_embedded(
-    cfg: SeekerConfig,
-    host: str | None = None,
-    port: int | None = None,
-    *,
-    seed: int = 0,
-    mass_scale: float = 1.0,
-    friction_scale: float = 1.0,
-    frame_loss: FrameLoss | None = None,
-) -> EmbeddedSimulator:
-    """Start a socketcand bus server on host:port (defaults from cfg.bus; port 0 = any free
-    one) with the simulator attached through a local port. Raises BusError when the port is
-    taken. Stop it with ``.stop()`` (or use it as a context manager)."""
-    from sim.local_bus import LocalBus
-
-    server = BusServer(
-        cfg.bus.host if host is None else host,
-        cfg.bus.port if port is None else port,
-        channel=cfg.bus.channel,
-        bitrate=cfg.bus.bitrate,
-        seed=seed,
-        arbitration=ArbitrationSettings.from_config(cfg),
-    )
-    sim = Simulator(
-        cfg,
-        seed=seed,
-        mass_scale=mass_scale,
-        friction_scale=friction_scale,
-        bus_faults=server.set_faults,
-        frame_loss=frame_loss,
-    )
-    server.start()
-    local = server.attach_local("simulator")
-    bus = LocalBus(local)
-    local.on_frame = sim.handle  # synchronous, in the dispatch thread (replaces the queue)
-    sim.connect(bus)
-    sim.start_ticker()
-    return EmbeddedSimulator(server, sim, bus)

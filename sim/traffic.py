@@ -14,6 +14,7 @@ parsing starves the bus server or the 1 kHz pacing.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import re
 import socket
 import struct
@@ -320,8 +321,6 @@ def run_load_pattern(
 ) -> LoadOutcome:
     """The 1 kHz control pattern of ``cfg`` (+ a flood at ``flood_hz``) through the bus
     server on 127.0.0.1:``port``: three senders and the observers in two child processes."""
-    import multiprocessing as mp
-
     ctx = mp.get_context("spawn")
     ready, start = ctx.Event(), ctx.Event()
     results = ctx.Queue()

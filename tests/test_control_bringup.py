@@ -1,6 +1,6 @@
 """Bring-up against a simulator posing as other hardware; packaged EDS lookup; RT defaults.
 
-The simulator runs in-process (``sim.simulator.run_embedded`` on a free port) from its own
+The simulator runs in-process (``sim.embedded.run_embedded`` on a free port) from its own
 configuration (what the hardware is); the controller's bring-up keeps the default one.
 """
 
@@ -23,7 +23,7 @@ from drivers.cia402 import DriveState, Obj
 from drivers.config import ControlConfig, SeekerConfig
 from drivers.errors import DeviceError, IdentityMismatchError
 from drivers.validation import load_config
-from sim.simulator import EmbeddedSimulator, run_embedded
+from sim.embedded import EmbeddedSimulator, run_embedded
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = SeekerConfig()

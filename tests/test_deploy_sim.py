@@ -1,6 +1,6 @@
 """The simulator poses as unknown hardware; probe (and bring-up) must say exactly what differs.
 
-The simulator runs in-process (``sim.simulator.run_embedded`` on a free port) with its own
+The simulator runs in-process (``sim.embedded.run_embedded`` on a free port) with its own
 SeekerConfig (``hw``, what the "hardware" is); probe and bring-up get another one (``cfg``,
 what the configuration file claims), through python-can's socketcand client to its server.
 """
@@ -19,7 +19,7 @@ import pytest
 from drivers.bus import open_bus, socketcand_spec
 from drivers.config import DriveConfig, Identity, PdoConfig, SeekerConfig, SimControlConfig
 from drivers.probe import FindingKind, ProbeReport, Severity, probe
-from sim.simulator import EmbeddedSimulator, run_embedded
+from sim.embedded import EmbeddedSimulator, run_embedded
 
 DEFAULT = SeekerConfig()
 #: generous: a loaded 2-core machine can delay the simulator's answers by a second

@@ -1,7 +1,7 @@
 """Deployment end to end: bring-up refuses mismatching hardware; a trial runs unchanged on
 devices with other node ids and encoders when the configuration file says so.
 
-The simulator runs in-process (``sim.simulator.run_embedded`` on a free port) from its own
+The simulator runs in-process (``sim.embedded.run_embedded`` on a free port) from its own
 configuration (what the "hardware" is); the controller gets the configuration under test.
 """
 
@@ -24,7 +24,7 @@ from drivers.config import Identity, SeekerConfig
 from drivers.errors import DeviceError, IdentityMismatchError
 from drivers.probe import FindingKind, probe
 from drivers.validation import load_config
-from sim.simulator import EmbeddedSimulator, run_embedded
+from sim.embedded import EmbeddedSimulator, run_embedded
 from tools.trial.runner import TrialRequest, TrialResult, run_trial
 
 ROOT = Path(__file__).resolve().parents[1]

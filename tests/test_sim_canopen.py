@@ -23,8 +23,8 @@ import pytest
 from drivers.config import SeekerConfig
 from drivers.sdo import eds_path
 from drivers.units import joint_rad_from_counts
+from sim.embedded import EmbeddedSimulator, run_embedded
 from sim.sim_control import SimControlClient
-from sim.simulator import EmbeddedSimulator, run_embedded
 
 CFG = SeekerConfig()
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,5 +1,6 @@
-"""The shape of the code (issue 17, docs/ARCHITECTURE.md): dependencies point inward and no
-function in control/, sim/ or tools/ grows past about 80 lines."""
+"""The shape of the code (issues 17 and 22, docs/ARCHITECTURE.md): dependencies point inward,
+the import graph has no circles, imports sit at the top of a module (but for the heavy
+optional ones), and no function in control/, sim/ or tools/ grows past about 80 lines."""
 
 from __future__ import annotations
 
@@ -75,12 +76,16 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
+def _all_modules() -> dict[str, Path]:
+    """module name -> its file, for every module of our packages."""
+    return {_module_name(p): p for pkg in PACKAGES for p in _modules(pkg)}
+
+
 def _sources() -> dict[str, tuple[str, bool]]:
     """module name -> (its source, whether it is a package's __init__)."""
     return {
-        _module_name(p): (p.read_text(encoding="utf-8"), p.name == "__init__.py")
-        for pkg in PACKAGES
-        for p in _modules(pkg)
+        name: (p.read_text(encoding="utf-8"), p.name == "__init__.py")
+        for name, p in _all_modules().items()
     }
 
 
@@ -198,3 +203,55 @@ def test_there_are_no_import_circles() -> None:
         if not any(comp <= known for known in KNOWN_CIRCLES)
     ]
     assert not circles, "import circles:\n" + "\n".join(" -> ".join(c) for c in circles)
+
+
+# --- imports at the top (issue 22) --------------------------------------------------------------
+
+#: the heavy or optional modules a function may import when it needs them (top-level names)
+LAZY_IMPORTS = frozenset(
+    {"matplotlib", "distributed", "dask", "foxglove", "fsspec", "websockets", "zstandard"}
+)
+#: (module, imported module) pairs that are imported inside a function for another reason
+KNOWN_FUNCTION_IMPORTS = frozenset(
+    {
+        # removed by the one-plan-path change (issue 22 part B): the LinePlan/AreaPlan circle
+        ("control.plans", "control.area_trial"),
+        ("control.trial", "control.area_trial"),
+    }
+)
+
+
+def function_imports(text: str) -> list[tuple[int, str]]:
+    """(line, imported module) of every import inside a function body of ``text``."""
+    found: list[tuple[int, str]] = []
+
+    def visit(node: ast.AST, in_function: bool) -> None:
+        for child in ast.iter_child_nodes(node):
+            if in_function and isinstance(child, ast.Import):
+                found.extend((child.lineno, a.name) for a in child.names)
+            elif in_function and isinstance(child, ast.ImportFrom):
+                found.append((child.lineno, "." * child.level + (child.module or "")))
+            visit(child, in_function or isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef))
+
+    visit(ast.parse(text), False)
+    return found
+
+
+def test_the_function_import_finder_sees_nested_and_method_imports() -> None:
+    text = (
+        "import os\n\n"
+        "def f():\n    import json\n    def g():\n        from a.b import c\n\n"
+        "class K:\n    import re\n    def m(self):\n        from . import x\n"
+    )
+    assert function_imports(text) == [(4, "json"), (6, "a.b"), (11, ".")]
+
+
+def test_imports_inside_functions_are_only_the_heavy_optional_ones() -> None:
+    wrong = [
+        f"{path.relative_to(ROOT)}:{line} imports {module}"
+        for name, path in sorted(_all_modules().items())
+        for line, module in function_imports(path.read_text(encoding="utf-8"))
+        if module.split(".")[0] not in LAZY_IMPORTS
+        and (name, module) not in KNOWN_FUNCTION_IMPORTS
+    ]
+    assert not wrong, "import these at the top of the module:\n" + "\n".join(wrong)

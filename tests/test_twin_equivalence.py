@@ -2,7 +2,7 @@
 
 For the same seed and coin, a lockstep trial on the twin (``TrialRequest.twin``,
 tools/trial/twin.py) and over the wire (a ``seeker sim`` subprocess on socketcand, or the bus
-server of ``sim.simulator.run_embedded`` for the seeded frame loss) must give the same
+server of ``sim.embedded.run_embedded`` for the seeded frame loss) must give the same
 result field for field and the same decoded CAN frame sequence in the MCAP (every frame the
 controller sent and received, with its bus-clock time stamp and direction): the three
 policies, one raster trial, and a seeded frame-loss fault drawn by the bus server's own
@@ -25,7 +25,8 @@ from control.loop import Pacing
 from drivers.bus import socketcand_spec
 from drivers.config import SeekerConfig
 from drivers.validation import load_config
-from sim.simulator import FrameLoss, run_embedded
+from sim.embedded import run_embedded
+from sim.simulator import FrameLoss
 from tools.recording.mcap_read import read_mcap
 from tools.trial.runner import TrialRequest, TrialResult, run_trial
 

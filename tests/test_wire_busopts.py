@@ -12,7 +12,8 @@ import pytest
 from drivers.bus import BusSpec, bus_spec_from_config, open_bus
 from drivers.config import BusConfig, SeekerConfig
 from drivers.errors import BusError, ConfigError
-from tools.cli.busopts import add_bus_arguments, bus_spec_from_args
+from tools.cli.args.bus_options import add_bus_arguments
+from tools.cli.busopts import bus_spec_from_args
 
 
 @pytest.fixture(autouse=True)

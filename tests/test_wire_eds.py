@@ -211,8 +211,8 @@ def _u32(node: canopen.RemoteNode, index: int, sub: int) -> int:
 def test_simulator_serves_the_dictionary_of_its_configuration() -> None:
     """SDO reads from a simulator built with other hardware return that hardware's values;
     the master uses an empty dictionary, so nothing comes from the rendered EDS itself."""
+    from sim.embedded import run_embedded
     from sim.local_bus import LocalBus
-    from sim.simulator import run_embedded
 
     hw = _other_hardware()
     with run_embedded(hw, "127.0.0.1", 0) as emb:

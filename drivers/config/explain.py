@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.config.allowed import allowed_text, unit_of
+from drivers.config.relations import RELATIONS
 from drivers.config.schema import (
     DRIVE_NAMES,
     DRIVE_PDO_KEYS,
@@ -88,8 +89,6 @@ def _table(model: Any, instances: Sequence[Any], skip: Sequence[str] = ()) -> li
 
 def render() -> str:
     """docs/CONFIG.md from the schema."""
-    from drivers.config.relations import RELATIONS
-
     cfg = SeekerConfig()
     out = [HEADER]
     for toml, (attr, model) in SECTIONS.items():

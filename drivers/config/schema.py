@@ -17,6 +17,7 @@ from dataclasses import field as dc_field
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
+import can
 from pydantic import AfterValidator, ConfigDict, Field, Strict
 from pydantic.dataclasses import dataclass
 
@@ -56,8 +57,6 @@ def _transmission_type(value: int) -> int:
 
 
 def _interface(value: str) -> str:
-    import can  # python-can's registry of interfaces (plugins included)
-
     if value and value not in can.interfaces.VALID_INTERFACES:
         raise ValueError("a python-can interface")
     return value

@@ -10,6 +10,7 @@ from drivers.config import DriveConfig
 from drivers.probe.checker import Checker, SdoFailure, read
 from drivers.probe.expected import ExpectedNode
 from drivers.probe.report import FindingKind
+from drivers.units import joint_rad_from_counts
 
 #: CiA 402 position encoder resolution: sub 1 encoder increments, sub 2 motor revolutions
 ENCODER_RESOLUTION = 0x608F
@@ -106,8 +107,6 @@ def check_drive(chk: Checker, exp: ExpectedNode, drive: DriveConfig) -> bool:
     check_encoder(chk, exp, drive)
     counts = chk.read("position", Obj.POSITION_ACTUAL, 0, required=False)
     if counts is not None:
-        from drivers.units import joint_rad_from_counts
-
         q_rad = joint_rad_from_counts(drive, counts)
         chk.report.readings["position"] = (
             f"{counts} counts = {q_rad:+.4f} rad ({math.degrees(q_rad):+.2f}°) with the "

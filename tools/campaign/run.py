@@ -29,11 +29,16 @@ import contextlib
 import functools
 import json
 import os
+import signal
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
+from control.loop import Pacing
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from drivers.validation import load_config
@@ -43,6 +48,8 @@ from tools.campaign.spec import CampaignError, CampaignPlan, RunFn, TrialSpec, i
 from tools.campaign.summary import write_summaries
 from tools.foxglove.live import LiveServer
 from tools.recording.recorder import Publisher
+from tools.trial.raster import run_area_trial
+from tools.trial.runner import TrialRequest, run_trial
 
 #: the stop_reason of a trial stopped by Ctrl-C/SIGTERM (control.safety.StopReason.INTERRUPTED)
 INTERRUPTED = "interrupted"
@@ -70,9 +77,6 @@ def _config_of(spec: TrialSpec) -> SeekerConfig:
 def run_real_trial(spec: TrialSpec, live: Publisher | None = None) -> dict[str, Any]:
     """Run one lockstep trial (on the twin, or over the wire with ``spec.wire``; shown on the
     live view ``live`` when given) and return its JSON result."""
-    from control.loop import Pacing
-    from tools.trial.runner import TrialRequest, run_trial
-
     cfg = _config_of(spec)
     req = TrialRequest(
         policy=spec.policy,
@@ -86,8 +90,6 @@ def run_real_trial(spec: TrialSpec, live: Publisher | None = None) -> dict[str, 
         twin=not spec.wire,
     )
     if spec.coin_xy_m is not None:
-        from tools.trial.raster import run_area_trial
-
         result = run_area_trial(req, spec.coin_xy_m, config_path=spec.config_path, live=live)
         return {**result.to_json_dict(), "coin_xy_m": list(spec.coin_xy_m)}
     return dict(run_trial(req, config_path=spec.config_path, live=live).to_json_dict())
@@ -234,8 +236,6 @@ def _prepare_dir(out_dir: str | Path, plan: CampaignPlan) -> str:
 
 def _consume(it: Iterator[TrialDone], outcome: CampaignOutcome, total: int, progress: bool) -> None:
     """Record each finished trial (its result JSON) as it comes in."""
-    from tqdm import tqdm
-
     bar = tqdm(
         total=total, initial=outcome.skipped, desc="campaign", unit="trial", disable=not progress
     )
@@ -271,9 +271,6 @@ def _consume(it: Iterator[TrialDone], outcome: CampaignOutcome, total: int, prog
 @contextlib.contextmanager
 def _signals_deferred() -> Iterator[None]:
     """SIGINT and SIGTERM ignored meanwhile (main thread only; elsewhere a no-op)."""
-    import signal
-    import threading
-
     if threading.current_thread() is not threading.main_thread():
         yield
         return

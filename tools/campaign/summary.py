@@ -17,6 +17,7 @@ from planner.cost import expected_time_s, total_times_s
 from tools.campaign import store
 from tools.campaign.spec import CampaignPlan, TrialSpec, load_results
 from tools.campaign.stats import mean_sem
+from tools.report.raster import summarise_area
 
 #: the paper's ratios to optimal with the ideal return (ERRATA: 1.146447 and √2)
 PAPER_RATIOS: dict[str, float] = {
@@ -82,8 +83,6 @@ def summarise(
     paper's numbers) and paper_ratio_to_optimal.
     """
     if plan.coins_xy_m:
-        from tools.report.raster import summarise_area
-
         return summarise_area(rows, plan, cfg)
     ret, radius = model_for(cfg)
     found, counts = _found_by_policy(rows, plan)

@@ -1,8 +1,11 @@
 """The ``seeker`` command line: one console script, one module per subcommand.
 
-Each subcommand module in :data:`COMMANDS` exposes ``HELP`` (one line), ``configure(parser)``
-and ``run(args) -> int``. Modules keep heavy imports (Pinocchio, matplotlib) inside ``run`` so
-that ``seeker --help`` stays fast.
+Each subcommand has two modules: ``tools.cli.args.<command>`` (``HELP``, one line, and
+``configure(parser)``: argparse only) and ``tools.cli.<command>`` (``run(args) -> int``, with
+everything it needs imported at its top). :func:`build_parser` builds the whole command line
+from the light argument modules; :func:`main` imports the one implementation that runs, so
+that ``seeker --help``, a command's ``--help`` and an argument error load no Pinocchio,
+pydantic schema or planner (tests/test_cli_imports.py).
 
 Exit codes: 0 success; 1 a trial or run ended in a fault; 2 bad input (configuration, CLI
 value, file); 130 interrupted by Ctrl-C.
@@ -15,18 +18,24 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
+from types import ModuleType
 
-#: subcommand -> module; the order is the order of ``seeker --help``.
-COMMANDS: dict[str, str] = {
-    "plan": "tools.cli.plan",
-    "sim": "tools.cli.sim",
-    "bus": "tools.cli.bus",
-    "dump": "tools.cli.dump",
-    "probe": "tools.cli.probe",
-    "trial": "tools.cli.trial",
-    "campaign": "tools.cli.campaign",
-    "report": "tools.cli.report",
-    "bench": "tools.cli.bench",
+from drivers.errors import SeekerError
+from planner.errors import PlanningError
+from tools.cli.args import bench, bus, campaign, dump, plan, probe, report, sim, trial
+from tools.cli.argtypes import allow_negative_values
+
+#: subcommand -> its argument module; the order is the order of ``seeker --help``
+COMMANDS: dict[str, ModuleType] = {
+    "plan": plan,
+    "sim": sim,
+    "bus": bus,
+    "dump": dump,
+    "probe": probe,
+    "trial": trial,
+    "campaign": campaign,
+    "report": report,
+    "bench": bench,
 }
 
 EXIT_OK = 0
@@ -36,8 +45,6 @@ EXIT_INTERRUPTED = 130
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from tools.cli.argtypes import allow_negative_values
-
     parser = argparse.ArgumentParser(
         prog="seeker",
         description=(
@@ -46,23 +53,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name, module_name in COMMANDS.items():
-        module = importlib.import_module(module_name)
-        p = sub.add_parser(name, help=module.HELP, description=module.HELP)
-        module.configure(p)
+    for name, arguments in COMMANDS.items():
+        p = sub.add_parser(name, help=arguments.HELP, description=arguments.HELP)
+        arguments.configure(p)
         allow_negative_values(p)  # --coin-xy -0.04,0.40 is a value, not an option
-        p.set_defaults(_run=module.run, _parser=p)
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    from drivers.errors import SeekerError
-    from planner.errors import PlanningError
+def implementation(command: str) -> ModuleType:
+    """The module that runs ``command`` (``tools.cli.<command>``), imported now: the one
+    import by name of the command line, so that only the command that runs is loaded."""
+    return importlib.import_module(f"tools.cli.{command}")
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     try:
-        return int(args._run(args))
+        return int(implementation(args.command).run(args))
     except (SeekerError, PlanningError) as exc:
         print(f"seeker {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -74,7 +81,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return EXIT_OK
-
-
-if __name__ == "__main__":
-    sys.exit(main())

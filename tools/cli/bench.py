@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import inspect
 import json
 import os
 import statistics
@@ -28,9 +29,11 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from types import ModuleType
 
-HELP = "run every benchmark (planner, bus, sim, control, logging, campaign) into BENCHMARKS.md"
+from drivers.budget import frame_bits
+from drivers.config import SeekerConfig
+from drivers.errors import ConfigError
+from tools.cli.args.bench import BENCHMARKS, ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 BENCH_DIR = ROOT / "benchmarks"
 SECTION_TITLE = "## All benchmarks (`seeker bench`)"
 #: wall-clock limit of one benchmark's child process [s]
@@ -62,8 +65,6 @@ def _module(name: str) -> ModuleType:
 
 
 def _period_us() -> float:
-    from drivers.config import SeekerConfig
-
     return SeekerConfig().control.period_ns / 1e3
 
 
@@ -108,8 +109,6 @@ def bench_planner(quick: bool) -> list[Row]:
 
 
 def bench_bus(quick: bool) -> list[Row]:
-    import inspect
-
     m = _module("bench_bus")
     k = 5 if quick else 1
     control_fps = 6000.0  # SYNC + 2 torque + 2 motion TPDOs per ms + status every 2nd ms
@@ -152,8 +151,6 @@ def bench_bus(quick: bool) -> list[Row]:
             f"{server_fps / control_fps:.1f} × the control traffic",
         ),
     ]
-    from drivers.budget import frame_bits
-    from drivers.config import SeekerConfig
 
     # 8-byte frames back to back at the configured bitrate
     flood_hz = SeekerConfig().bus.bitrate / frame_bits(8)
@@ -368,32 +365,27 @@ def _live_rows(m: ModuleType, tmp: Path, repeats: int) -> list[Row]:
     return rows
 
 
-ADAPTERS: dict[str, Callable[[bool], list[Row]]] = {
-    "planner": bench_planner,
-    "bus": bench_bus,
-    "simulator": bench_sim,
-    "controller": bench_control,
-    "logging": bench_log,
-}
+def bench_cli(quick: bool) -> list[Row]:
+    m = _module("bench_cli")
+    ref, *ours = m.measure(5 if quick else 15)
+    rows = [Row("cli", ref.label, ref.median_s, "s", "", f"{ref.median_rss_mib:.0f} MiB")]
+    for r in ours:
+        ratio = f"{r.median_s / ref.median_s:.2f} × python-can's (goal ≤ {m.GOAL_RATIO})"
+        rows.append(Row("cli", r.label, r.median_s, "s", ratio, f"{r.median_rss_mib:.0f} MiB"))
+    return rows
+
+
+#: one adapter per benchmark, by the names of tools.cli.args.bench.BENCHMARKS
+ADAPTERS: dict[str, Callable[[bool], list[Row]]] = dict(
+    zip(
+        BENCHMARKS,
+        (bench_planner, bench_bus, bench_sim, bench_control, bench_log, bench_cli),
+        strict=True,
+    )
+)
 
 
 # --------------------------------------------------------------------------- the command
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--quick", action="store_true", help="smaller counts (~2 minutes)")
-    parser.add_argument(
-        "--out",
-        default=str(ROOT / "BENCHMARKS.md"),
-        metavar="FILE.md",
-        help="Markdown file whose 'All benchmarks' section is rewritten (default BENCHMARKS.md)",
-    )
-    parser.add_argument(
-        "--only",
-        default=None,
-        metavar="NAMES",
-        help=f"comma-separated subset of {', '.join(ADAPTERS)} (default: all)",
-    )
 
 
 def machine() -> str:
@@ -480,8 +472,6 @@ def rewrite(path: Path, text: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.errors import ConfigError
-
     out = Path(args.out)
     if not out.parent.is_dir():
         raise ConfigError(

@@ -8,70 +8,15 @@ import time
 from types import FrameType
 from typing import TYPE_CHECKING
 
+from drivers.budget import budget_from_config
+from drivers.errors import ConfigError
+from drivers.validation import load_config
+from sim.arbitration import ArbitrationSettings
+from sim.bus_server import BusServer
+
 if TYPE_CHECKING:
     from sim.bus_stats import BusStats
 
-from tools.cli import argtypes as at
-
-HELP = "serve a simulated CAN bus (socketcand protocol) and print bus-load statistics"
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--host", default=None, help="address to bind (default 127.0.0.1; others must be explicit)"
-    )
-    parser.add_argument(
-        "--port",
-        type=at.int_in(0, 65535, "29536"),
-        default=None,
-        help="TCP port (default 29536; 0 = any free)",
-    )
-    parser.add_argument(
-        "-c", "--channel", default=None, help="channel name clients open (default vcan0)"
-    )
-    parser.add_argument(
-        "-b",
-        "--bitrate",
-        type=at.int_in(1, 10_000_000, "1000000"),
-        default=None,
-        help="nominal bitrate in bit/s (default 1000000)",
-    )
-    parser.add_argument(
-        "--stats-interval",
-        type=at.finite_float("s", "1.0"),  # range: run(), with the meaning
-        default=1.0,
-        metavar="S",
-        help="seconds between statistics lines (0 = none)",
-    )
-    parser.add_argument(
-        "--drop-rate",
-        type=at.finite_float(example="0.05"),
-        default=0.0,
-        help="fault: drop each frame with this probability",
-    )
-    parser.add_argument(
-        "--delay-ms",
-        type=at.finite_float("ms", "2.0"),
-        default=0.0,
-        help="fault: deliver every frame this much later",
-    )
-    parser.add_argument(
-        "--seed", type=at.int_in(0, example="0"), default=0, help="seed of the drop-rate RNG"
-    )
-    parser.add_argument(
-        "--no-arbitration",
-        action="store_true",
-        help="carry any load (default: the bitrate is enforced; lowest CAN id first)",
-    )
-    parser.add_argument(
-        "--max-pending",
-        type=at.int_in(example="1024"),
-        default=1024,
-        metavar="N",
-        help="frames a client may have waiting on a saturated bus; beyond that the server "
-        "stops reading it until half have gone out (back-pressure: its send blocks)",
-    )
-    parser.add_argument("--config", default=None, metavar="FILE", help="seeker TOML configuration")
 
 
 def _interrupt(signum: int, frame: FrameType | None) -> None:
@@ -80,8 +25,6 @@ def _interrupt(signum: int, frame: FrameType | None) -> None:
 
 def _check_options(args: argparse.Namespace) -> None:
     """ConfigError naming the first bad statistics or fault option."""
-    from drivers.errors import ConfigError
-
     if args.stats_interval < 0:
         raise ConfigError(
             "--stats-interval", args.stats_interval, "seconds >= 0 (0 = no statistics)"
@@ -95,12 +38,6 @@ def _check_options(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.budget import budget_from_config
-    from drivers.errors import ConfigError
-    from drivers.validation import load_config
-    from sim.arbitration import ArbitrationSettings
-    from sim.bus_server import BusServer
-
     cfg = load_config(args.config)
     host = cfg.bus.host if args.host is None else args.host
     port = cfg.bus.port if args.port is None else args.port

@@ -1,9 +1,10 @@
 """The bus options of the commands that open a bus: python-can's own, plus seeker's.
 
-``add_bus_arguments(parser)`` adds python-can's options exactly as ``can.cli`` defines them
-(``-i/--interface``, ``-c/--channel``, ``-b/--bitrate``, ``--fd``, ``--data-bitrate``,
-``--timing``, ``--bus-kwargs key=value ...``) and seeker's ``--host/--port`` (the socketcand
-server) and ``--config FILE``. ``bus_spec_from_args(args, cfg)`` resolves them against the
+:func:`tools.cli.args.bus_options.add_bus_arguments` adds python-can's options exactly as
+``can.cli`` defines them (``-i/--interface``, ``-c/--channel``, ``-b/--bitrate``, ``--fd``,
+``--data-bitrate``, ``--timing``, ``--bus-kwargs key=value ...``) and seeker's
+``--host/--port`` (the socketcand server) and ``--config FILE``.
+``bus_spec_from_args(args, cfg)`` resolves them against the
 configuration (command line > ``--config`` file > python-can's configuration > seeker's
 default bus, see :mod:`drivers.bus`); :func:`drivers.bus.open_bus` opens the result with
 ``can.cli.create_bus_from_namespace``.
@@ -15,7 +16,6 @@ import argparse
 from dataclasses import replace
 from typing import Any
 
-import can.cli
 from pydantic import ValidationError
 
 from drivers.bus import SOCKETCAND, BusSpec, bus_spec_from_config
@@ -35,29 +35,6 @@ _OPTIONS = {
     "bitrate": "--bitrate",
     "kwargs": "--bus-kwargs",
 }
-
-
-def add_bus_arguments(parser: argparse.ArgumentParser, *, with_config: bool = True) -> None:
-    """python-can's bus options (``can.cli.add_bus_arguments``), then --host/--port (and
-    --config FILE unless the command adds its own)."""
-    can.cli.add_bus_arguments(
-        parser,
-        group_title="CAN bus, python-can's options (default: seeker's socketcand bus on "
-        "127.0.0.1:29536, channel vcan0)",
-    )
-    g = parser.add_argument_group("socketcand server and configuration (seeker)")
-    g.add_argument(
-        "--host", default=None, help="socketcand server host (default 127.0.0.1; = host=...)"
-    )
-    g.add_argument(
-        "--port",
-        type=int,
-        default=None,
-        help="socketcand server TCP port (default 29536; = --bus-kwargs port=...; "
-        "seeker sim serving: 0 = any free port)",
-    )
-    if with_config:
-        g.add_argument("--config", default=None, metavar="FILE", help="seeker TOML configuration")
 
 
 def config_from_args(args: argparse.Namespace) -> SeekerConfig:

@@ -9,40 +9,19 @@ import argparse
 import sys
 import time
 
-from tools.cli import argtypes as at
-from tools.cli.busopts import add_bus_arguments
+import can
 
-HELP = "show the frames on a CAN bus, decoded (NMT/SYNC/PDO/SDO/EMCY/heartbeat, CiA 402 units)"
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    add_bus_arguments(parser)
-    parser.add_argument(
-        "--count",
-        type=at.int_in(example="100"),
-        default=0,
-        help="stop after N frames (0 = run until Ctrl-C)",
-    )
-    parser.add_argument(
-        "--timeout",
-        type=at.finite_float("s", "2.0"),
-        default=0.0,
-        help="stop after S seconds without a frame (0 = never)",
-    )
-    parser.add_argument(
-        "--filter",
-        action="append",
-        default=[],
-        metavar="ID[:MASK]",
-        help="show only ids matching (hex, e.g. 181 or 180:780); repeat for several",
-    )
-    parser.add_argument("--budget", action="store_true", help="print the bus-load budget and exit")
+from drivers.budget import budget_from_config
+from drivers.bus import open_bus
+from drivers.can_errors import decode_error_frame
+from drivers.decode import FrameDecoder
+from drivers.errors import ConfigError
+from drivers.link import link_failure
+from tools.cli.busopts import bus_spec_from_args, config_from_args
 
 
 def parse_filters(items: list[str]) -> list[dict[str, int | bool]]:
     """--filter values as python-can can_filters (ConfigError naming a bad one)."""
-    from drivers.errors import ConfigError
-
     out: list[dict[str, int | bool]] = []
     for item in items:
         ident, _, mask = item.partition(":")
@@ -58,16 +37,6 @@ def parse_filters(items: list[str]) -> list[dict[str, int | bool]]:
 
 
 def run(args: argparse.Namespace) -> int:
-    import can
-
-    from drivers.budget import budget_from_config
-    from drivers.bus import open_bus
-    from drivers.can_errors import decode_error_frame
-    from drivers.decode import FrameDecoder
-    from drivers.errors import ConfigError
-    from drivers.link import link_failure
-    from tools.cli.busopts import bus_spec_from_args, config_from_args
-
     if args.count < 0:
         raise ConfigError("--count", args.count, "a number of frames >= 0 (0 = unlimited)")
     if args.timeout < 0:

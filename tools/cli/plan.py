@@ -12,152 +12,30 @@ import argparse
 import json
 import math
 import sys
+from dataclasses import replace
 from typing import Any
 
+import numpy as np
+
+from control.area_trial import plan_area
+from control.path_limits import arm_speed_limit
+from control.plans import RADIUS_OPTIMAL, path_from_config, profile_for
+from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
-from tools.cli import argtypes as at
-
-HELP = "plan a search profile: closed-form policies or the numerical optimizer"
-
-SOLVERS = ("auto", "closed-form", "numeric")
-PATHS = ("line", "raster", "polyline")
-RETURNS = ("ideal", "ruckig")
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    from control.plans import RADIUS_OPTIMAL
-    from planner.policies import Policy
-
-    parser.add_argument(
-        "--config",
-        default=None,
-        metavar="FILE",
-        help="setup TOML: L, A, sensing radius, return and path from it (default: the "
-        "paper's problem L = 1 m, A = 1 m/s², ideal return, radius 0; paths: the simulator's)",
-    )
-    parser.add_argument(
-        "--policy",
-        default=Policy.OPTIMAL.value,
-        choices=[p.value for p in Policy] + [RADIUS_OPTIMAL],
-        help="search policy (default optimal)",
-    )
-    parser.add_argument(
-        "--length",
-        type=at.finite_float("m", "1.0"),
-        default=None,
-        metavar="M",
-        help="length L of the search interval [m] (default: path.search_length_m of --config, "
-        "the density file's length, or 1)",
-    )
-    parser.add_argument(
-        "--accel",
-        type=at.finite_float("m/s²", "2.0"),
-        default=None,
-        metavar="M_S2",
-        help="acceleration bound A [m/s²] (default: path.accel_mps2 of --config, or 1)",
-    )
-    _model_options(parser)
-    _path_options(parser)
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument(
-        "--plot",
-        default=None,
-        metavar="FILE.png",
-        help="draw the velocity profiles (paper's Fig. 1); the suffix picks the format "
-        "(png, pdf, svg, ...; none: .png is added)",
-    )
-
-
-def _model_options(parser: argparse.ArgumentParser) -> None:
-    """What the expected cost is computed with: density, speed limit, radius, return, solver."""
-    parser.add_argument(
-        "--density",
-        default=None,
-        metavar="FILE.csv",
-        help="target density, CSV with header s,density (default uniform)",
-    )
-    parser.add_argument(
-        "--vmax",
-        type=at.finite_float("m/s", "0.5"),
-        default=None,
-        metavar="M_S",
-        help="speed limit along the path [m/s] (default none)",
-    )
-    parser.add_argument(
-        "--sensor-radius",
-        type=at.finite_float("m", "0.015"),
-        default=None,
-        metavar="M",
-        help="detection fires this far before the target [m] (default: "
-        "control.detect_offset_m of --config, or 0)",
-    )
-    parser.add_argument(
-        "--return",
-        dest="return_model",
-        default=None,
-        choices=RETURNS,
-        help="return model: the paper's ideal return or Ruckig's jerk-limited one "
-        "(default: return.model of --config, or ideal)",
-    )
-    parser.add_argument(
-        "--jerk",
-        type=at.finite_float("m/s³", "200"),
-        default=None,
-        metavar="M_S3",
-        help="jerk limit of the Ruckig return [m/s³] (default: return.jerk_mps3)",
-    )
-    parser.add_argument(
-        "--solver",
-        default=None,
-        choices=SOLVERS,
-        help="closed form when it applies (auto, the default), or force one",
-    )
-
-
-def _path_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--path",
-        default=None,
-        choices=PATHS,
-        help="plan along a task-space path (the configuration's geometry) instead of an "
-        "interval of --length: the speed limit comes from its curvature",
-    )
-    parser.add_argument(
-        "--raster-size",
-        type=at.point("two numbers W,H in m", "0.5,0.2", positive=True),
-        default=None,
-        metavar="W,H",
-        help="with --path raster: rectangle width,height [m] (default from the configuration)",
-    )
-    parser.add_argument(
-        "--spacing",
-        type=at.non_negative_float("m", "0.025"),
-        default=None,
-        metavar="M",
-        help="with --path raster: pass spacing [m] (default: path.raster_spacing_m, 0 = 0.9 x 2r)",
-    )
-    parser.add_argument(
-        "--normal-accel",
-        type=at.finite_float("m/s²", "2.0"),
-        default=None,
-        metavar="M_S2",
-        help="with --path: centripetal acceleration bound on curves [m/s²] (default from "
-        "the configuration)",
-    )
-    parser.add_argument(
-        "--arm-limits",
-        action="store_true",
-        help="with --path: also limit the speed by the arm's joint speeds and torques "
-        "(inverse kinematics and dynamics of the configured arm)",
-    )
+from drivers.robot import load_robot
+from drivers.validation import load_config
+from planner.cost import expected_time_s
+from planner.density import Density, load_csv
+from planner.errors import PlanningError
+from planner.path_plan import plan_path
+from planner.paths import LinePath, RasterPath
+from planner.policies import Policy, plan
+from planner.runout import runout_m
+from planner.solve import solve
+from tools.cli.plan_settings import check_options, describe_sources, plot_file, resolve
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.config import SeekerConfig
-    from drivers.validation import load_config
-    from planner.density import Density, load_csv
-    from tools.cli.plan_settings import check_options, plot_file, resolve
-
     cfg = load_config(args.config) if args.config else None
     check_options(args, cfg)
     if args.plot:
@@ -171,13 +49,6 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_line(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
     """The search interval 0..L: closed-form policies or the optimizer."""
-    from control.plans import RADIUS_OPTIMAL, profile_for
-    from planner.cost import expected_time_s
-    from planner.errors import PlanningError
-    from planner.policies import Policy, plan
-    from planner.runout import runout_m
-    from planner.solve import solve
-
     length_m, accel, radius, ret = st.length_m, st.accel_mps2, st.radius_m, st.returns
     if density is not None and abs(density.length_m - length_m) > 1e-9 * max(1.0, length_m):
         raise PlanningError(
@@ -246,9 +117,6 @@ def _run_line(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
 
 def _run_path(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
     """``--path``: the optimizer along the configuration's path geometry."""
-    from planner.errors import PlanningError
-    from planner.path_plan import plan_path
-
     accel, ret, radius = st.accel_mps2, st.returns, st.radius_m
     if args.policy != "optimal":
         raise PlanningError(
@@ -302,11 +170,6 @@ def _run_path(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
 def _path_for(args: argparse.Namespace, cfg: Any) -> tuple[Any, dict[str, Any]]:
     """The path --path plans along (control.plans.path_from_config of the configuration with
     --raster-size/--spacing applied; a line of --length along path.start_m -> end_m)."""
-    from dataclasses import replace
-
-    from control.plans import path_from_config
-    from planner.paths import LinePath, RasterPath
-
     pc = cfg.path
     info: dict[str, Any] = {"kind": args.path}
     if args.path == "line":
@@ -346,11 +209,6 @@ def _arm_limit(
     args: argparse.Namespace, cfg: Any, path: Any, accel: float, info: dict[str, Any]
 ) -> Any:
     """--arm-limits: the arm's joint speed and torque limit along the path (and --vmax)."""
-    import numpy as np
-
-    from control.path_limits import arm_speed_limit
-    from drivers.robot import load_robot
-
     arm = arm_speed_limit(
         load_robot(cfg),
         path,
@@ -367,8 +225,6 @@ def _arm_limit(
 def _print_path(
     args: argparse.Namespace, st: Any, r: dict[str, Any], pp: Any, sensing: float
 ) -> None:
-    from tools.cli.plan_settings import describe_sources
-
     info, prof = r["path"], pp.profile
     out = sys.stdout
     out.write(
@@ -406,10 +262,6 @@ def _print_path(
 
 def _area_runout_m(cfg: Any) -> float:
     """How far the trial's returns go past the raster's box (control.area_trial)."""
-    from dataclasses import replace
-
-    from control.area_trial import plan_area
-
     return plan_area(replace(cfg, path=replace(cfg.path, kind="raster"))).runout_m
 
 
@@ -418,9 +270,6 @@ def _plot_path(path_png: str, pp: Any) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
-
-    from planner.errors import PlanningError
 
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [1, 1.6]})
     pts = pp.path.points_m(2000)
@@ -459,7 +308,6 @@ def _print_table(r: dict[str, Any]) -> None:
         f"A = {r['accel_mps2']:g} m/s², return {r['return_model']}, "
         f"sensor radius {r['sensor_radius_m']:g} m, density {r['density']}\n"
     )
-    from tools.cli.plan_settings import describe_sources
 
     out.write(f"  {describe_sources(r['sources'], r['config'])}\n")
     out.write(
@@ -509,10 +357,6 @@ def _plot(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
-
-    from planner.errors import PlanningError
-    from planner.policies import Policy, plan
 
     colors = {
         Policy.OPTIMAL: "tab:red",

@@ -13,46 +13,19 @@ import os
 import sys
 from typing import TYPE_CHECKING
 
+from drivers.bus import open_bus
+from drivers.errors import BusError, ConfigError
+from drivers.link import link_failure
+from drivers.probe import NodeRole, Severity, probe
+from tools.cli.busopts import bus_spec_from_args, config_from_args
+
 if TYPE_CHECKING:
     from drivers.probe import ProbeReport
 
-from tools.cli import argtypes as at
-
-HELP = "scan the CAN bus and check the drives against the configuration (read-only unless --write)"
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    from tools.cli.busopts import add_bus_arguments
-
-    add_bus_arguments(parser)
-    parser.add_argument(
-        "--write",
-        action="store_true",
-        help="configure the drives from the configuration over SDO (NMT pre-operational for "
-        "stopped or silent nodes, then 0x6060 = 10, 0x6072, 0x1017, PDO parameters), then "
-        "read everything back",
-    )
-    parser.add_argument("--json", action="store_true", help="print the report as JSON")
-    parser.add_argument(
-        "--sdo-timeout",
-        type=at.finite_float("s", "0.3"),
-        default=0.3,
-        metavar="S",
-        help="SDO answer timeout per transfer in seconds (default 0.3)",
-    )
-    parser.add_argument(
-        "--listen",
-        type=at.finite_float("s", "0.5"),
-        default=None,
-        metavar="S",
-        help="how long to listen for heartbeats in seconds (default: 2.5 heartbeat periods)",
-    )
 
 
 def format_report(report: ProbeReport) -> str:
     """The human-readable report: nodes, settings read back, findings, budget, verdict."""
-    from drivers.probe import NodeRole, Severity
-
     lines = [f"{'node':>4}  {'name':<12} {'expected':<9} {'found':<6} {'NMT':<16} identity"]
     for n in report.nodes:
         expected = "no" if n.role is NodeRole.UNEXPECTED else "yes"
@@ -104,12 +77,6 @@ def format_report(report: ProbeReport) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.bus import open_bus
-    from drivers.errors import BusError, ConfigError
-    from drivers.link import link_failure
-    from drivers.probe import probe
-    from tools.cli.busopts import bus_spec_from_args, config_from_args
-
     if not (math.isfinite(args.sdo_timeout) and 0 < args.sdo_timeout <= 10):
         raise ConfigError("--sdo-timeout", args.sdo_timeout, "a time 0 < t <= 10 s, e.g. 0.3")
     if args.listen is not None and not (math.isfinite(args.listen) and 0 <= args.listen <= 60):

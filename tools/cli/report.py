@@ -4,44 +4,19 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
-from tools.cli import argtypes as at
-
-HELP = (
-    "figures (paper Fig. 1, 3a, 3b) and results table of a campaign directory, or one trial's MCAP"
-)
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "dir",
-        metavar="DIR|FILE.mcap",
-        help="a directory written by `seeker campaign --out DIR`, or a trial's MCAP file "
-        "(`seeker trial --out FILE.mcap`)",
-    )
-    parser.add_argument(
-        "--target",
-        type=at.int_in(0, example="3"),
-        default=None,
-        metavar="INDEX",
-        help="coin index for Fig. 3a (default: the coin nearest 0.6·L)",
-    )
+from tools.report.campaign import make_report
+from tools.report.trial import make_trial_report
 
 
 def run(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from tools.report.campaign import make_report
-
     if Path(args.dir).is_file() or args.dir.endswith(".mcap"):
-        from tools.report.trial import make_trial_report
-
         outcome = make_trial_report(args.dir)
     else:
         outcome = make_report(args.dir, target_index=args.target)
     if outcome.incomplete:
-        import sys
-
         print(f"seeker report: {outcome.incomplete}", file=sys.stderr)
     print(outcome.table_md)
     for f in outcome.figures:

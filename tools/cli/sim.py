@@ -16,42 +16,19 @@ import threading
 from types import FrameType
 from typing import Any
 
-from tools.cli import argtypes as at
-from tools.cli.busopts import add_bus_arguments
-
-HELP = "run the simulated arm (drives, sensor, sim control) on the embedded bus or a given bus"
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    add_bus_arguments(parser)
-    parser.add_argument(
-        "--seed",
-        type=at.int_in(0, example="0"),
-        default=0,
-        help="seed of the sensor noise and bus faults (default 0)",
-    )
-    parser.add_argument(
-        "--mass-scale",
-        type=at.positive_float(example="1.2"),
-        default=1.0,
-        metavar="X",
-        help="multiply every link mass and inertia (model error; default 1)",
-    )
-    parser.add_argument(
-        "--friction-scale",
-        type=at.non_negative_float(example="1.0"),
-        default=1.0,
-        metavar="X",
-        help="multiply viscous and Coulomb friction (model error; default 1)",
-    )
-    at.add_live_argument(parser, "the simulator's truth (arm, coin, sensor, drives, bus load)")
+from drivers.bus import open_bus
+from drivers.errors import ConfigError
+from drivers.link import link_failure
+from sim.embedded import run_embedded
+from sim.simulator import Simulator
+from tools.cli.busopts import bus_spec_from_args, config_from_args
+from tools.foxglove.live import SimLiveView
 
 
 def _live_view(args: argparse.Namespace, cfg: Any, sim: Any, server: Any) -> Any:
     """The --live view of the simulator's ground truth, or None."""
     if args.live is None:
         return None
-    from tools.foxglove.live import SimLiveView
 
     view = SimLiveView(sim, server, cfg, args.live)
     print(f"seeker sim: live view on ws://{view.server.address}", flush=True)
@@ -59,12 +36,6 @@ def _live_view(args: argparse.Namespace, cfg: Any, sim: Any, server: Any) -> Any
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.bus import open_bus
-    from drivers.errors import ConfigError
-    from drivers.link import link_failure
-    from sim.simulator import Simulator, run_embedded
-    from tools.cli.busopts import bus_spec_from_args, config_from_args
-
     if args.mass_scale <= 0:
         raise ConfigError("--mass-scale", args.mass_scale, "a positive factor (1 = nominal)")
     cfg = config_from_args(args)

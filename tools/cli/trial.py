@@ -11,73 +11,16 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from typing import TYPE_CHECKING
+import signal
+import sys
 
-from tools.cli import argtypes as at
-
-if TYPE_CHECKING:
-    from tools.recording.recorder import Publisher
-
-HELP = "run one search trial: bring-up, optimal search, Ruckig return, safety (1 kHz)"
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    from tools.cli.busopts import add_bus_arguments
-
-    parser.add_argument(
-        "--policy",
-        default="optimal",
-        help="optimal (default), bang-bang, certainty-equivalence or radius-optimal",
-    )
-    parser.add_argument(
-        "--coin",
-        default=None,
-        type=at.finite_float("m", "0.3"),
-        metavar="S",
-        help="coin position along the path [m], 0 .. path.search_length_m (line path; "
-        "default: the middle of the search interval)",
-    )
-    parser.add_argument(
-        "--pace",
-        choices=("lockstep", "realtime"),
-        default=None,
-        help="SYNC pacing (default: control.pace of the configuration)",
-    )
-    parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    parser.add_argument("--out", default=None, metavar="FILE.mcap", help="record the trial to MCAP")
-    at.add_live_argument(parser, "the trial's channels while it runs")
-    parser.add_argument(
-        "--dry-run",
-        action="store_true",
-        help="run everything but keep the drives disabled and command zero torque",
-    )
-    parser.add_argument(
-        "--seed", type=at.int_in(0, example="0"), default=0, help="seed of the embedded simulator"
-    )
-    sim = parser.add_mutually_exclusive_group()
-    sim.add_argument(
-        "--twin",
-        action="store_true",
-        help="run the simulator inside this process (the in-process digital twin: the same "
-        "frames and result, several times faster; not with bus options)",
-    )
-    sim.add_argument(
-        "--wire",
-        action="store_true",
-        help="run the embedded simulator as a `seeker sim` subprocess over socketcand "
-        "(the default)",
-    )
-    parser.add_argument(
-        "--sim-config",
-        default=None,
-        metavar="FILE",
-        help="the embedded simulator's own TOML configuration: it poses as that hardware "
-        "(default: --config); not with bus options",
-    )
-    add_bus_arguments(parser)
-    from tools.trial.raster import add_area_arguments  # --path raster, --coin-xy (issue 7)
-
-    add_area_arguments(parser)
+from control.loop import Pacing
+from drivers.errors import ConfigError, TrialError
+from tools.cli.busopts import config_from_args, trial_bus
+from tools.foxglove.live import serving
+from tools.recording.recorder import Publisher
+from tools.trial.raster import dispatch
+from tools.trial.runner import TrialRequest, run_trial
 
 
 def _text(d: dict[str, object]) -> str:
@@ -122,9 +65,6 @@ def _text(d: dict[str, object]) -> str:
 def run(args: argparse.Namespace) -> int:
     if args.live is None:
         return _run(args)
-    import sys
-
-    from tools.foxglove.live import serving
 
     with serving(args.live) as live:
         print(
@@ -137,14 +77,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, live: Publisher | None = None) -> int:
-    import sys
-
-    from control.loop import Pacing
-    from drivers.errors import ConfigError
-    from tools.cli.busopts import config_from_args, trial_bus
-    from tools.trial.raster import dispatch
-    from tools.trial.runner import TrialRequest, run_trial
-
     if args.sim_config is not None and (args.path or config_from_args(args).path.kind) != "line":
         raise ConfigError("--sim-config", args.sim_config, "only for a trial on the line path")
     if args.twin and trial_bus(args, config_from_args(args)) is not None:
@@ -164,10 +96,6 @@ def _run(args: argparse.Namespace, live: Publisher | None = None) -> int:
         """The operator's confirmation (real hardware): Enter on stdin. Ctrl-C aborts (the
         controller's controlled-stop handler is not in force yet); an empty stdin (not a
         terminal, nothing piped) is one line and exit 2, with nothing enabled."""
-        import signal
-
-        from drivers.errors import TrialError
-
         print(text, file=sys.stderr, flush=True)
         old = signal.signal(signal.SIGINT, signal.default_int_handler)
         try:

@@ -24,9 +24,12 @@ import time
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
+from control.trial import path_from_config
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from tools.foxglove import schemas as fx
+from tools.foxglove.arm_frames import ArmFrames
+from tools.foxglove.scene import frame_transforms, scene_update, stamp
 
 if TYPE_CHECKING:
     import foxglove
@@ -162,9 +165,6 @@ class SimLiveView:
         address: str,
         rate_hz: float = 50.0,
     ) -> None:
-        from control.trial import path_from_config
-        from tools.foxglove.arm_frames import ArmFrames
-
         self._sim = simulator
         self._bus_server = server
         self._cfg = cfg
@@ -193,8 +193,6 @@ class SimLiveView:
 
     def sample(self) -> None:
         """Publish one snapshot (scene when the coin moved, transforms, joints, state)."""
-        from tools.foxglove.scene import frame_transforms, scene_update, stamp
-
         sim = self._sim
         st = sim.true_state()
         coin = sim.coin()

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
+from importlib.metadata import version
 from typing import Any
 
 from mcap.records import MessageIndex
@@ -33,8 +34,6 @@ _FIXED_LEN = 2 + 4 + 8 + 8
 
 def _mcap_version() -> str:
     try:
-        from importlib.metadata import version
-
         return version("mcap")
     except Exception:  # not installed as a distribution: do not guess
         return ""

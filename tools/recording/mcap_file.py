@@ -16,6 +16,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import IO, Any
 
+from mcap.writer import CompressionType, Writer
+
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from tools.foxglove import schemas as fx
@@ -33,8 +35,6 @@ class McapTrialFile:
         chunk_size_bytes: int,
         compress: bool,
     ) -> None:
-        from mcap.writer import CompressionType, Writer
-
         self.path = path
         self.written = 0
         try:

@@ -19,6 +19,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+
 from drivers.errors import SeekerError
 
 
@@ -122,9 +127,6 @@ def _decode(info: ChannelInfo, message: Any, path: str) -> DecodedMessage:
 
 
 def _read_strict(path: str, out: McapContents) -> None:
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-
     try:
         with open(path, "rb") as f:
             reader = make_reader(f)
@@ -156,9 +158,6 @@ def _read_strict(path: str, out: McapContents) -> None:
 
 
 def _iter_records_recovering(path: str, out: McapContents) -> Iterator[Any]:
-    from mcap.records import Chunk, Footer
-    from mcap.stream_reader import StreamReader, breakup_chunk
-
     with open(path, "rb") as f:
         records = StreamReader(f, emit_chunks=True).records
         while True:
@@ -182,8 +181,6 @@ def _iter_records_recovering(path: str, out: McapContents) -> Iterator[Any]:
 
 
 def _read_recovering(path: str, out: McapContents) -> None:
-    from mcap.records import Channel, Message, Metadata, Schema
-
     schemas: dict[int, Any] = {}
     for record in _iter_records_recovering(path, out):
         if isinstance(record, Schema):

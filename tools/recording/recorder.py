@@ -39,6 +39,7 @@ from types import FrameType
 from typing import Any, Protocol, Self
 
 from control.telemetry import CycleRecord, LogLevel
+from control.trial import path_from_config
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from planner.paths import Path as PlanPath
@@ -121,8 +122,6 @@ def _check_options(
 
 
 def _config_path(cfg: SeekerConfig) -> PlanPath:
-    from control.trial import path_from_config
-
     return path_from_config(cfg.path, cfg.sensor.sensing_radius_m)
 
 

@@ -16,15 +16,23 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from control.trial import search_profile
 from drivers.config import SeekerConfig
+from drivers.errors import ConfigError
 from drivers.validation import load_config
+from planner.cost import expected_time_s, total_times_s
+from planner.policies import plan
 from tools.campaign.spec import CampaignError, CampaignPlan, load_plan, load_results
 from tools.campaign.stats import mean_sem
 from tools.campaign.summary import model_for, summarise
+from tools.recording.mcap_read import read_mcap
+from tools.report.raster import area_results_md, compare_profiles, fig4_raster
 
 COLORS = {
     "optimal": "tab:red",
@@ -67,11 +75,6 @@ def _plt() -> Any:
 
 def fig1_profiles(cfg: SeekerConfig, path: Path) -> Path:
     """Planned speed against position of the three policies (paper Fig. 1)."""
-    import numpy as np
-
-    from planner.cost import expected_time_s
-    from planner.policies import plan
-
     plt = _plt()
     L, A = cfg.path.search_length_m, cfg.path.accel_mps2
     fig, ax = plt.subplots(figsize=(7, 4.2))
@@ -98,8 +101,6 @@ def fig1_profiles(cfg: SeekerConfig, path: Path) -> Path:
 
 def _series(mcap_path: str) -> tuple[list[float], list[float], list[float], float | None]:
     """(t [s], measured speed [m/s], reference speed [m/s], detection time [s] or None)."""
-    from tools.recording.mcap_read import read_mcap
-
     c = read_mcap(mcap_path)
     task = c.topic("/task")
     t = [m.log_time_ns * 1e-9 for m in task]
@@ -161,11 +162,6 @@ def fig3b_total_times(
     rows: list[tuple[Any, dict[str, Any]]], plan: CampaignPlan, cfg: SeekerConfig, path: Path
 ) -> Path:
     """Total time against coin position with the model's curves (paper Fig. 3b)."""
-    import numpy as np
-
-    from control.trial import search_profile
-    from planner.cost import total_times_s
-
     plt = _plt()
     L = cfg.path.search_length_m
     ret, radius = model_for(cfg)
@@ -289,8 +285,6 @@ def make_report(out_dir: str | Path, *, target_index: int | None = None) -> Repo
             area.results_md.write_text(text.replace("\n\n", f"\n\n**{area.incomplete}**\n\n", 1))
         return area
     if target_index is not None and not 0 <= target_index < len(plan.targets_m):
-        from drivers.errors import ConfigError
-
         raise ConfigError("--target", target_index, f"a coin index 0..{len(plan.targets_m) - 1}")
     rep = out / "report"
     rep.mkdir(exist_ok=True)
@@ -332,10 +326,6 @@ def _area_report(
     out: Path, plan: CampaignPlan, cfg: SeekerConfig, rows: list[tuple[Any, dict[str, Any]]]
 ) -> ReportOutcome:
     """The report of a raster campaign: Fig. 4 and the raster rows of results.md."""
-    from dataclasses import replace
-
-    from tools.report.raster import area_results_md, compare_profiles, fig4_raster
-
     if plan.path_kind:
         cfg = replace(cfg, path=replace(cfg.path, kind=plan.path_kind))
     rep = out / "report"

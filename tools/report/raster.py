@@ -15,7 +15,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -72,8 +72,6 @@ def _mc_mean_s(ap: AreaPlan, coins: list[tuple[float, float]]) -> float:
 
 def compare_profiles(cfg: SeekerConfig, coins: int = MC_COINS, seed: int = 0) -> ProfileComparison:
     """Optimum against naive (see the module docstring)."""
-    from dataclasses import replace
-
     ap = plan_area(cfg)
     naive = naive_profile(ap, cfg)
     offset = cfg.control.detect_offset_m
@@ -152,8 +150,6 @@ def summarise_area(
 ) -> dict[str, Any]:
     """summary.json of a raster campaign: trial statistics and the profile comparison."""
     if plan.path_kind:
-        from dataclasses import replace
-
         cfg = replace(cfg, path=replace(cfg.path, kind=plan.path_kind))
     found = [r for _, r in rows if r.get("found")]
     totals = [t for r in found if (t := _finite(r.get("total_time_s"))) is not None]

@@ -12,6 +12,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from tools.recording.mcap_read import read_mcap
 from tools.report.campaign import ReportOutcome, _plt, _series
 
 
@@ -44,8 +45,6 @@ def _speed_figure(mcap_path: Path, title: str, path: Path) -> Path:
 
 def make_trial_report(mcap_path: str | Path) -> ReportOutcome:
     """Write <name>_report/ beside the trial's MCAP file and return what was written."""
-    from tools.recording.mcap_read import read_mcap
-
     src = Path(mcap_path)
     contents = read_mcap(src)
     summaries = contents.topic("/trial/summary")

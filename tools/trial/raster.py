@@ -9,13 +9,17 @@ adds the ``seeker trial`` options of the area search.
 
 from __future__ import annotations
 
+import json
+import sys
 from dataclasses import replace
 from typing import Any
 
-from control.area_trial import random_coins_m
+from control.area_trial import plan_area, random_coins_m
+from control.loop import Pacing
+from control.plans import search_kind
 from control.telemetry import TelemetrySink
 from drivers.errors import ConfigError
-from tools.cli.argtypes import int_in, point
+from tools.cli.busopts import config_from_args, trial_bus
 from tools.recording.recorder import Publisher
 from tools.trial.runner import Prompt, TrialRequest, TrialResult, run_trial
 
@@ -43,42 +47,9 @@ def run_area_trial(
 # --------------------------------------------------------------------------- CLI (seeker trial)
 
 
-def add_area_arguments(parser: Any) -> None:
-    """``seeker trial`` options of the area search."""
-    g = parser.add_argument_group("raster (area) search")
-    g.add_argument(
-        "--path",
-        choices=("line", "raster"),
-        default=None,
-        help="search path (default: path.kind of the configuration; raster: the rectangle of "
-        "path.raster_origin_m/raster_size_m)",
-    )
-    g.add_argument(
-        "--coin-xy",
-        type=point("a point X,Y in m", "0.01,0.41"),
-        default=None,
-        metavar="X,Y",
-        help="raster: coin [m]",
-    )
-    g.add_argument(
-        "--coin-seed",
-        type=int_in(0, example="3"),
-        default=None,
-        metavar="N",
-        help="raster: coin uniform over the rectangle from this seed (default without --coin-xy)",
-    )
-
-
 def dispatch(args: Any, live: Publisher | None = None) -> int | None:
     """Run the area trial of ``seeker trial`` (with the live view ``live``) when the path is a
     raster; None for the line (after checking that --coin was given)."""
-    import json
-    import sys
-
-    from control.loop import Pacing
-    from control.plans import search_kind
-    from tools.cli.busopts import config_from_args, trial_bus
-
     cfg = config_from_args(args)
     kind = search_kind(cfg, args.path)
     if kind == "line":
@@ -126,7 +97,6 @@ def dispatch(args: Any, live: Publisher | None = None) -> int | None:
     d = result.to_json_dict()
     d["coin_xy_m"] = list(coin)
     d["path"] = kind
-    from control.area_trial import plan_area
 
     ap = plan_area(cfg)  # cached: the plan the trial ran
     d["locate_error_bound_m"] = ap.locator.worst_error_m

@@ -33,6 +33,7 @@ import can
 import canopen
 
 from control.actuator import actuator_for
+from control.area_trial import prepare_area_trial
 from control.loop import LoopOutcome, Pacing
 from control.safety import StopReason, judge_final_error
 from control.telemetry import LogLevel, TelemetrySink
@@ -49,8 +50,10 @@ from drivers.config import SeekerConfig
 from drivers.errors import BusError, ConfigError, DeviceError
 from drivers.robot import Robot, load_robot
 from drivers.validation import load_config, validate
+from sim.sim_control import SimControlClient
 from sim.simulator import FrameLoss
 from tools.recording.recorder import Publisher, install_signal_finaliser, open_recorder
+from tools.trial.twin import open_twin
 
 #: how long the embedded simulator may take to print its ready line [s]
 SIM_START_TIMEOUT_S = 60.0
@@ -284,8 +287,6 @@ def _wait_ready(proc: subprocess.Popen[str], port: int, err_file: Any) -> None:
 def _stage_sim(cfg: SeekerConfig, network: canopen.Network, tp: TrialPlan) -> Any:
     """Place the coin and reset the arm through the simulation-control node; returns the
     client (for the final true state)."""
-    from sim.sim_control import SimControlClient
-
     client = SimControlClient(network, cfg.sim_control.node_id)
     client.place_coin(*tp.coin_xy_m)
     client.reset_arm(*tp.start_q_rad)
@@ -397,7 +398,6 @@ def _plan(cfg: SeekerConfig, robot: Robot, req: TrialRequest) -> tuple[TrialPlan
     """The trial's plan, and the request with the area trial's policy and coin_s_m filled in."""
     if req.coin_xy_m is None:
         return plan_line_trial(cfg, robot, req.policy, req.coin_s_m), req
-    from control.area_trial import prepare_area_trial
 
     tp = prepare_area_trial(cfg, robot, req.coin_xy_m)
     return tp, replace(req, coin_s_m=tp.coin_s_m, policy=tp.policy)
@@ -502,8 +502,6 @@ def _open_trial_bus(
             "frame_loss", req.frame_loss, "only with the twin (for the wire: run_embedded)"
         )
     if req.bus is None and req.twin:
-        from tools.trial.twin import open_twin
-
         if req.sim_args:
             raise ConfigError(
                 "sim_args", req.sim_args, "only with the wire's simulator subprocess (not --twin)"

@@ -27,6 +27,7 @@ watchdog), as the wire's simulator does, and dispatches what it sent.
 from __future__ import annotations
 
 import contextlib
+import logging
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -107,7 +108,6 @@ class Twin:
                 self.simulator.tick()
                 pump()
             except Exception:  # keep the housekeeping alive whatever one tick did
-                import logging
 
                 logging.getLogger(__name__).exception("twin tick failed")
 
