@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 
+import canopen
+from canopen.objectdictionary import ODVariable, datatypes
 from canopen.sdo.exceptions import SdoAbortedError
 
 from drivers.errors import ConfigError, FrameError
@@ -74,9 +76,6 @@ class SdoFrame:
 
 def real32_objects(device: str) -> frozenset[tuple[int, int]]:
     """(index, subindex) of every REAL32 object in the packaged EDS of ``device``."""
-    import canopen
-    from canopen.objectdictionary import ODVariable, datatypes
-
     od = canopen.import_od(str(eds_path(device)))
     found = set()
     for obj in od.values():

@@ -13,6 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from drivers.errors import ConfigError
+from tools.campaign.store import is_local, local_address
 
 __all__ = ["check_output_dir", "check_output_file", "local_path"]
 
@@ -21,8 +22,6 @@ def local_path(address: str) -> Path | None:
     """The local path of a plain path or a ``file://`` URL; None for another filesystem."""
     if "://" not in address:
         return Path(address)
-    from tools.campaign.store import is_local, local_address
-
     return Path(local_address(address)) if is_local(address) else None
 
 

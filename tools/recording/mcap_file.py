@@ -15,6 +15,8 @@ import json
 from dataclasses import asdict
 from typing import IO, Any
 
+from mcap.writer import CompressionType, Writer
+
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from tools.foxglove import schemas as fx
@@ -50,8 +52,6 @@ class McapTrialFile:
         self, cfg: SeekerConfig, meta: dict[str, Any], chunk_size_bytes: int, compress: bool
     ) -> None:
         """Header, metadata and channels, pushed to the OS at once (a full disk shows here)."""
-        from mcap.writer import CompressionType, Writer
-
         compression = CompressionType.NONE
         if compress:
             with contextlib.suppress(ImportError):

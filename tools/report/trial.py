@@ -11,12 +11,10 @@ from __future__ import annotations
 import contextlib
 from collections import Counter
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from tools.recording.mcap_read import MCAP_MAGIC, McapContents, McapReadError, read_mcap
 from tools.report.campaign import ReportOutcome, _plt, _series
-
-if TYPE_CHECKING:
-    from tools.recording.mcap_read import McapContents
 
 
 def _row(result: dict[str, Any], key: str, unit: str = "", scale: float = 1.0) -> str:
@@ -35,8 +33,6 @@ def _xy(point: Any) -> str:
 
 
 def _is_mcap(path: Path) -> bool:
-    from tools.recording.mcap_read import MCAP_MAGIC
-
     with open(path, "rb") as f:
         return f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
 
@@ -63,8 +59,6 @@ def _speed_figure(contents: McapContents, title: str, path: Path) -> Path:
 
 def make_trial_report(mcap_path: str | Path) -> ReportOutcome:
     """Write <name>_report/ beside the trial's MCAP file and return what was written."""
-    from tools.recording.mcap_read import McapReadError, read_mcap
-
     src = Path(mcap_path)
     incomplete = ""
     try:
