@@ -206,6 +206,19 @@ def _check_reach(robot: Robot, elbow: int, ap: AreaPlan) -> None:
             ) from None
 
 
+def check_area_coin(cfg: SeekerConfig, coin_xy_m: tuple[float, float]) -> tuple[float, float]:
+    """The coin (x, y) [m]; TrialError unless it lies in the raster's rectangle."""
+    pc = cfg.path
+    x, y = (float(c) for c in coin_xy_m)
+    (x0, y0), (w, h) = pc.raster_origin_m, pc.raster_size_m
+    if not (math.isfinite(x) and math.isfinite(y) and x0 <= x <= x0 + w and y0 <= y <= y0 + h):
+        raise TrialError(
+            f"coin at ({x!r}, {y!r}) m is outside the raster rectangle x {x0:g}..{x0 + w:g}, "
+            f"y {y0:g}..{y0 + h:g} m (path.raster_origin_m/raster_size_m): pass a point inside"
+        )
+    return x, y
+
+
 def prepare_area_trial(
     cfg: SeekerConfig, robot: Robot, coin_xy_m: tuple[float, float]
 ) -> TrialPlan:
@@ -215,13 +228,7 @@ def prepare_area_trial(
     rectangle, a path the arm cannot reach or follow within its torque limits.
     """
     pc = cfg.path
-    x, y = (float(c) for c in coin_xy_m)
-    (x0, y0), (w, h) = pc.raster_origin_m, pc.raster_size_m
-    if not (math.isfinite(x) and math.isfinite(y) and x0 <= x <= x0 + w and y0 <= y <= y0 + h):
-        raise TrialError(
-            f"coin at ({x!r}, {y!r}) m is outside the raster rectangle x {x0:g}..{x0 + w:g}, "
-            f"y {y0:g}..{y0 + h:g} m (path.raster_origin_m/raster_size_m): pass a point inside"
-        )
+    x, y = check_area_coin(cfg, coin_xy_m)
     ap = plan_area(cfg)
     r = cfg.sensor.sensing_radius_m
     s_det, t_det, total = predicted_times_s(ap, (x, y))

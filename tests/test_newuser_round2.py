@@ -536,3 +536,9 @@ def test_a_long_computation_says_first_what_it_computes(argv: list[str], line: s
     quiet = seeker(*argv, "--json")  # stdout stays the result alone
     json.loads(quiet.stdout)
     assert line in quiet.stderr
+
+
+def test_a_refused_long_computation_is_still_one_line() -> None:
+    proc = seeker("trial", "--config", "configs/raster.toml", "--coin-xy", "5,5", "--twin")
+    assert proc.returncode == 2
+    one_line(proc, "coin at (5.0, 5.0) m is outside the raster rectangle")

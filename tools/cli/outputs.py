@@ -43,7 +43,7 @@ def check_output_file(option: str, value: str, suffixes: tuple[str, ...] = ()) -
     if path is None:
         return value
     if path.is_dir() or value.endswith("/"):
-        example = f"{value.rstrip('/')}/name{suffixes[0] if suffixes else ''}"
+        example = f"{value.rstrip('/') or 'DIR'}/name{suffixes[0] if suffixes else ''}"
         raise ConfigError(option, value, f"a file name, not a directory (e.g. {example})")
     if suffixes and path.suffix.lower() not in suffixes:
         raise ConfigError(option, value, f"a file name ending in {' or '.join(suffixes)}")

@@ -126,8 +126,6 @@ def _run_path(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
             "only; drop --policy or --path"
         )
     normal = args.normal_accel if args.normal_accel is not None else cfg.path.normal_accel_mps2
-    if args.path == "raster":
-        working("plan", "planning the raster search (the optimizer along every pass; seconds)")
     path, info = _path_for(args, cfg)
     if density is not None and abs(density.length_m - path.length_m) > 1e-6:
         raise PlanningError(
@@ -198,6 +196,8 @@ def _path_for(args: argparse.Namespace, cfg: Any) -> tuple[Any, dict[str, Any]]:
             option = "--spacing" if "spacing" in exc.allowed and "--spacing" in typed else ""
             option = option or next(iter(typed))
             raise ConfigError(option, typed[option], exc.allowed) from None
+        # the path is sound: what follows (its returns, the optimizer) takes seconds
+        working("plan", "planning the raster search (the optimizer along every pass; seconds)")
         assert isinstance(path, RasterPath)
         sensing = cfg.sensor.sensing_radius_m
         info.update(

@@ -14,7 +14,7 @@ import sys
 from dataclasses import replace
 from typing import Any
 
-from control.area_trial import plan_area, random_coins_m
+from control.area_trial import check_area_coin, plan_area, random_coins_m
 from control.loop import Pacing
 from control.plans import search_kind
 from control.telemetry import TelemetrySink
@@ -92,6 +92,7 @@ def dispatch(args: Any, live: Publisher | None = None) -> int | None:
         seed=args.seed,
         twin=getattr(args, "twin", False),
     )
+    check_area_coin(cfg, coin)  # a coin off the rectangle: one line, before the seconds below
     working("trial", "planning the area search over the raster (the optimizer and every return)")
     result = run_area_trial(req, coin, config_path=args.config, prompt=prompt, live=live)
     d = result.to_json_dict()
