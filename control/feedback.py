@@ -24,6 +24,7 @@ from drivers.cia402 import DriveState, Obj, state_from_statusword
 from drivers.config import SeekerConfig
 from drivers.emcy import EMCY_BASE, EmcyCode, decode_emcy
 from drivers.errors import ConfigError, FrameError
+from drivers.foreign import guard_bus
 from drivers.nmt import HEARTBEAT_BASE, NmtState, decode_heartbeat
 from drivers.pdo import PdoCodec
 from drivers.sensor_io import DetectionCodec
@@ -75,7 +76,8 @@ class Feedback:
         lockstep: bool,
         expect_enabled: bool,
     ) -> None:
-        self.bus = bus
+        #: the bus behind the master's own-frame guard (the loop's, if it guarded it)
+        self.bus = bus = guard_bus(bus, cfg)
         self.safety = safety
         self.sink = sink
         self._s_ref = s_ref

@@ -61,6 +61,7 @@ from control.safety import SafetyMonitor, StopReason
 from control.settle import SettleWindow
 from control.telemetry import CycleRecord, LogLevel, NullSink, TelemetrySink
 from drivers.config import SeekerConfig
+from drivers.foreign import guard_bus
 from drivers.link import link_failure
 from drivers.robot import Robot
 from drivers.units import DriveUnits
@@ -229,7 +230,8 @@ class ControlLoop:
     ) -> None:
         self.cfg = cfg
         self.robot = robot
-        self.bus = bus
+        #: every frame in and out passes the master's own-frame guard (drivers.foreign)
+        self.bus = guard_bus(bus, cfg)
         self.reference = reference
         self.ct = controller
         self.safety = safety
@@ -247,7 +249,7 @@ class ControlLoop:
         self.max_cycles = safety.limits.max_cycles + 1 + self._brake_cycles
         self.fb = Feedback(
             cfg,
-            bus,
+            self.bus,
             safety,
             self.sink,
             reference.sva,
@@ -325,7 +327,6 @@ class ControlLoop:
         except (can.CanError, OSError, ValueError):
             self.safety.trip(StopReason.BUS_ERROR, cycle)
             return False
-        self.fb.bus_watch.sent(msg)
         self.sink.can_frame(ts_ns, msg.arbitration_id, bytes(msg.data), False)
         return True
 
@@ -364,6 +365,7 @@ class ControlLoop:
         """Before the first SYNC: drain bring-up's frames, start the safety clocks, log the
         start. Returns the first deadline [monotonic ns]."""
         self.fb.drain_stale()
+        self.bus.arm(None)  # a foreign frame from now on is a controlled stop, not a refusal
         t0_ns = time.monotonic_ns() + self.period_ns
         self.safety.reset(0, t0_ns)
         #: the coin is under the sensor from the start: no rising edge will tell where it

@@ -40,6 +40,7 @@ from control.safety import SafetyLimits, SafetyMonitor
 from control.telemetry import LogLevel, NullSink, TelemetrySink
 from drivers.config import SeekerConfig
 from drivers.errors import TrialError
+from drivers.foreign import ForeignMasterError, guard_bus
 from drivers.robot import Robot
 from planner.cost import total_time_s
 from planner.errors import PlanningError
@@ -301,19 +302,26 @@ def run_controller(
     """
     out_sink: TelemetrySink = sink if sink is not None else NullSink()
     act = actuator if actuator is not None else TorqueActuator()  # None: the real drives
-    loop = build_loop(cfg, robot, bus, tp, pacing, out_sink, act)
-    bring = BringUp(cfg, bus, out_sink, network)
+    guarded = guard_bus(bus, cfg)  # one own-frame guard for bring-up and the loop
+    loop = build_loop(cfg, robot, guarded, tp, pacing, out_sink, act)
+    bring = BringUp(cfg, guarded, out_sink, network)
+    stand_down = False
     # interruptible also over bring-up and shutdown: a signal never cuts them short; the
     # realtime set-up (GC, memory locking) before the drives are enabled
     with loop.interruptible(), loop.realtime():
         try:
             bring.start(enable=act.enables_drives, before_enable=before_enable)
+            guarded.check()  # another master appeared during bring-up (armed bus)
             loop.sensor_on = bring.sensor_on_at_start
             if loop.stop_requested:
                 raise KeyboardInterrupt
             outcome = loop.run()
+        except ForeignMasterError:
+            stand_down = True  # the bus is another master's: send nothing more
+            raise
         finally:
-            bring.shutdown(quick_stop=True)
+            if not stand_down:
+                bring.shutdown(quick_stop=True)
     end_ns = outcome.cycles * cfg.control.period_ns
     out_sink.event(end_ns, LogLevel.INFO, "drives disabled, NMT pre-operational")
     return outcome

@@ -42,6 +42,7 @@ from drivers.cia402 import DriveState
 from drivers.config import SeekerConfig, validate
 from drivers.eds import node_id_of, object_dictionary, render_eds
 from drivers.errors import BusError, FrameError, TrialError
+from drivers.foreign import GuardedBus, OwnFrames
 from drivers.nmt import HEARTBEAT_BASE, NMT_COB_ID, decode_nmt
 from drivers.robot import Robot, load_robot
 from drivers.sdo import eds_path as _eds_file
@@ -56,6 +57,7 @@ from sim.sim_control import SimControlNode, TrueState
 log = logging.getLogger(__name__)
 
 _SDO_RX = 0x600
+_SDO_TX = 0x580
 #: wall-clock housekeeping period (heartbeats when idle, communication-loss watchdog) [s]
 TICK_S = 0.01
 
@@ -392,7 +394,10 @@ class Simulator:
                 log.exception("simulator tick failed")
 
     def attach(self, bus: can.BusABC) -> None:
-        """Join a foreign bus: connect, then receive in a thread and tick on the wall clock."""
+        """Join a foreign bus: connect, then receive in a thread and tick on the wall clock.
+        The bus is guarded (:class:`drivers.foreign.GuardedBus`): whatever the interface
+        echoes of the nodes' own frames (udp_multicast all of them) never reaches them."""
+        bus = GuardedBus(bus, OwnFrames(replies={_SDO_RX + n: _SDO_TX + n for n in self._by_id}))
         self.connect(bus)
         self._running = True
         self._rx = threading.Thread(target=self._rx_loop, args=(bus,), name="sim-rx", daemon=True)

@@ -466,9 +466,7 @@ class SocketcandTransport:
         # control replies go out immediately and alone (python-can reads them with one recv)
         client.out += line
         if len(client.out) > self.max_backlog_bytes:
-            self.close_client(
-                client, f"not reading: backlog above {self.max_backlog_bytes} bytes"
-            )
+            self.close_client(client, f"not reading: backlog above {self.max_backlog_bytes} bytes")
             return
         self.flush(client)
 

@@ -5,11 +5,13 @@ The control loop runs against a scripted bus (two drives and the sensor answerin
 no simulator), which also delivers, at given SYNCs, what a real SocketCAN bus can deliver:
 error frames whose id is the error classes (0x081 = BUSERROR | TX_TIMEOUT reads as the
 shoulder's EMCY, 0x181 = RESTARTED | BUSERROR | TX_TIMEOUT as its motion TPDO, 0x183 as the
-sensor's edge), remote frames on the TPDO ids, a foreign SYNC producer, and the echo of every
-frame the controller sent (``receive_own_messages``, ``is_rx=False``). The motion TPDO carries
-the SYNC's number as its velocity, so the loop's own feedback shows whether it ever read
-anything else. The detector itself is also run on python-can's ``virtual`` bus with and
-without ``receive_own_messages``.
+sensor's edge), remote frames on the TPDO ids, foreign producers, and the echo of every frame
+the controller sent in each of the ways python-can's interfaces do it: none (socketcand),
+marked ``is_rx=False`` (SocketCAN, ``virtual`` with ``receive_own_messages``), marked
+``is_rx=True`` (udp_multicast). The motion TPDO carries the SYNC's number as its velocity, so
+the loop's own feedback shows whether it ever read anything else. The own-frame guard itself
+is also run on python-can's ``virtual`` bus with and without ``receive_own_messages`` and on
+``udp_multicast``.
 """
 
 from __future__ import annotations
@@ -43,11 +45,12 @@ from drivers.can_errors import (
 from drivers.cia402 import DriveState, Obj
 from drivers.config import SeekerConfig
 from drivers.foreign import (
-    ForeignFrameDetector,
     FrameKind,
+    OwnFrames,
     Produced,
-    bus_echoes_own,
+    guard_bus,
     produced_cob_ids,
+    watched_cob_ids,
 )
 from drivers.pdo import PdoCodec
 from drivers.robot import load_robot
@@ -76,22 +79,28 @@ def remote_frame(cob_id: int, dlc: int = 8) -> can.Message:
     )
 
 
+#: how a python-can interface hands a sender its own frames: not at all (socketcand), marked
+#: is_rx False (SocketCAN, virtual with receive_own_messages), marked is_rx True (udp_multicast)
+ECHOES = {"no echo": None, "echo is_rx=False": False, "echo is_rx=True": True}
+
+
 class ScriptedBus(can.BusABC):
     """Both drives answer every SYNC (motion TPDO: home position, velocity = the SYNC's number;
     status TPDO: enabled), the sensor reports 'off'; ``extra[k]`` frames are delivered right
-    after SYNC k, before its answers. ``echo``: every sent frame comes back (is_rx False)."""
+    after SYNC k, before its answers. ``echo``: None, or every sent frame comes back at once
+    with ``is_rx`` = echo."""
 
     def __init__(
         self,
         cfg: SeekerConfig,
         home_counts: tuple[int, int],
         extra: dict[int, list[can.Message]] | None = None,
-        echo: bool = False,
+        echo: bool | None = None,
     ) -> None:
         super().__init__(channel="scripted")
         self._is_shutdown = True
         self.cfg = cfg
-        self.receive_own_messages = echo
+        self.echo = echo
         d0, d1 = cfg.drives
         assert d0.tpdo_motion and d1.tpdo_motion and d0.tpdo_status and d1.tpdo_status
         self.motion = (PdoCodec.from_config(d0.tpdo_motion), PdoCodec.from_config(d1.tpdo_motion))
@@ -106,12 +115,12 @@ class ScriptedBus(can.BusABC):
         return can.Message(arbitration_id=cob, data=data, is_extended_id=False, is_rx=True)
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if self.receive_own_messages:
+        if self.echo is not None:
             echo = can.Message(
                 arbitration_id=msg.arbitration_id,
                 data=bytes(msg.data),
                 is_extended_id=msg.is_extended_id,
-                is_rx=False,
+                is_rx=self.echo,
             )
             self.rx.append(echo)
         if msg.arbitration_id != self.cfg.control.sync_cob_id:
@@ -166,7 +175,7 @@ class Telemetry(NullSink):
 def run_loop(
     extra: dict[int, list[can.Message]] | None = None,
     *,
-    echo: bool = False,
+    echo: bool | None = None,
     pacing: Pacing = Pacing.LOCKSTEP,
     max_trial_s: float = 0.3,
     dry_run: bool = True,
@@ -299,8 +308,7 @@ def test_a_foreign_sync_is_a_controlled_stop_naming_the_cob_id(baseline: LoopOut
     assert outcome.cycles > 31  # braked, not cut off
     first = [t for lvl, t in log.events if t.startswith("foreign frame #1 ")]
     assert first == [
-        "foreign frame #1 on 0x080 (off the wire, data none): another node sends SYNC (0x080) "
-        "on this bus"
+        "foreign frame #1 on 0x080 (data none): another node sends SYNC (0x080) on this bus"
     ]
     assert loop.bus_watch.detector.first_foreign == (0x080, b"", True)
 
@@ -317,20 +325,70 @@ def test_a_foreign_torque_rpdo_names_the_drive() -> None:
     assert any("data e803" in t for _, t in log.events)
 
 
-def test_own_echo_is_not_foreign_but_a_local_foreign_frame_is(baseline: LoopOutcome) -> None:
-    """A bus that echoes (receive_own_messages): every SYNC and RPDO comes back with is_rx
-    False and is recognised as the controller's own; a SYNC from another process on the same
-    host (also is_rx False, but never sent by the controller) is foreign."""
-    outcome, _, loop, _ = run_loop(echo=True)
-    assert loop.bus_watch.detector.echoes_own
-    assert outcome.reason is baseline.reason, outcome.message
-    # SYNC and 2 torque RPDOs per cycle; the last cycle's RPDOs come back after the loop ended
-    assert loop.bus_watch.own_echoes == 3 * outcome.cycles - 2
-    local = can.Message(arbitration_id=0x080, data=b"", is_extended_id=False, is_rx=False)
-    outcome, _, loop, _ = run_loop({25: [local]}, echo=True)
+def _frame(cob: int, data: bytes, rx: bool = True) -> can.Message:
+    return can.Message(arbitration_id=cob, data=data, is_extended_id=False, is_rx=rx)
+
+
+#: a foreign producer at a SYNC (after the guard learned whether the bus echoes: 16 SYNCs
+#: never seen back say it does not), and the one line the trial stops with
+FOREIGN = {
+    "none": None,
+    "SYNC": (30, _frame(0x080, b""), "another node sends SYNC (0x080) on this bus: "),
+    "NMT": (40, _frame(0x000, b"\x80\x00"), "another node sends NMT commands (0x000)"),
+    "torque RPDO": (
+        20,
+        _frame(0x202, b"\x00\x00"),
+        "another node sends the elbow's torque RPDO (0x202) on this bus",
+    ),
+    "SDO request": (
+        35,
+        _frame(0x601, b"\x40\x41\x60\x00\x00\x00\x00\x00"),
+        "another node sends SDO requests to the shoulder (0x601) on this bus",
+    ),
+}
+
+
+@pytest.mark.parametrize("foreign", list(FOREIGN), ids=[f"foreign {f}" for f in FOREIGN])
+@pytest.mark.parametrize("echo", list(ECHOES.values()), ids=list(ECHOES))
+def test_own_frames_on_every_kind_of_echo(
+    echo: bool | None, foreign: str, baseline: LoopOutcome
+) -> None:
+    """Whatever the bus does with the controller's own frames (nothing, or back with is_rx
+    False, or with is_rx True), they are never foreign: the trial ends as on the bus without
+    echo, every echo dropped before decoding. A foreign producer (SYNC by count, NMT, a
+    torque RPDO with the controller's own data, an SDO request to a drive) stops the trial
+    as foreign_producer at that SYNC, naming the COB-ID, whichever the echo."""
+    plan = FOREIGN[foreign]
+    extra = {} if plan is None else {plan[0]: [plan[1]]}
+    outcome, log, loop, _ = run_loop(extra, echo=echo, dry_run=plan is None)
+    guard = loop.bus.guard
+    if plan is None:
+        assert outcome.reason is baseline.reason, outcome.message
+        assert outcome.cycles == baseline.cycles
+        assert guard.foreign == 0
+        # SYNC and 2 torque RPDOs per cycle; the last RPDOs come back after the loop ended
+        assert loop.bus_watch.own_echoes == (0 if echo is None else 3 * outcome.cycles - 2)
+        assert guard.echo is (echo is not None)
+        assert all(f[2] is False for f in log.frames if f[0] in watched_cob_ids(SeekerConfig()))
+        return
+    k, frame, text = plan
+    assert outcome.reason is StopReason.FOREIGN_PRODUCER, outcome.message
+    assert outcome.message.startswith(text), outcome.message
+    assert f"the first at t = {(k - 1) / 1000:.3f} s" in outcome.message
+    assert guard.foreign == loop.safety.foreign_frames == 1
+    assert guard.first_foreign == (frame.arbitration_id, bytes(frame.data), True)
+    assert (frame.arbitration_id | 0, bytes(frame.data), True) in log.frames  # recorded as rx
+
+
+def test_a_local_frame_identical_to_an_echo_is_counted_not_matched() -> None:
+    """On a bus that echoes with is_rx False, a SYNC from another process on the same host
+    (also is_rx False) arrives right after the controller's own at SYNC 25: the own one is
+    matched, the second one has nothing left to match and is foreign."""
+    local = _frame(0x080, b"", rx=False)
+    outcome, _, loop, _ = run_loop({25: [local]}, echo=False)
     assert outcome.reason is StopReason.FOREIGN_PRODUCER, outcome.message
     assert "the first at t = 0.024 s" in outcome.message
-    assert loop.bus_watch.detector.first_foreign == (0x080, b"", False)
+    assert loop.bus.guard.first_foreign == (0x080, b"", False)
 
 
 def test_produced_cob_ids_of_the_default_configuration() -> None:
@@ -343,83 +401,142 @@ def test_produced_cob_ids_of_the_default_configuration() -> None:
 # --------------------------------------------------------------------------- the detector
 
 
-@pytest.mark.parametrize("own", [False, True])
-def test_detector_on_a_python_can_virtual_bus(own: bool) -> None:
-    """python-can's virtual bus, with and without receive_own_messages: the master's own
-    frames (when they come back at all) are OWN, another client's SYNC and RPDO are FOREIGN,
-    its TPDOs are DATA."""
-    channel = f"guard-{own}-{time.monotonic_ns()}"
-    master = can.Bus(interface="virtual", channel=channel, receive_own_messages=own)
-    other = can.Bus(interface="virtual", channel=channel)
+def _udp_multicast_pair() -> tuple[can.BusABC, can.BusABC]:
+    """Two python-can udp_multicast buses on a group and port of their own (loopback)."""
+    import random
+
+    group = f"239.74.{random.randint(20, 250)}.{random.randint(20, 250)}"
+    port = random.randint(40000, 60000)
     try:
-        assert bus_echoes_own(master) is own
-        det = ForeignFrameDetector(
-            produced_cob_ids(SeekerConfig()), echoes_own=bus_echoes_own(master)
+        return tuple(  # type: ignore[return-value]
+            can.Bus(interface="udp_multicast", channel=group, port=port) for _ in range(2)
         )
-        for msg in (
-            can.Message(arbitration_id=0x080, data=b"", is_extended_id=False),
-            can.Message(arbitration_id=0x201, data=b"\x10\x00", is_extended_id=False),
-        ):
-            master.send(msg)
-            det.sent(msg)
-        other.send(can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False))
-        other.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
-        other.send(can.Message(arbitration_id=0x201, data=b"\x10\x00", is_extended_id=False))
-        kinds = []
-        while (rx := master.recv(0.05)) is not None:
-            kinds.append((rx.arbitration_id, det.classify(rx)))
-        own_part = [(0x080, FrameKind.OWN), (0x201, FrameKind.OWN)] if own else []
-        assert kinds == [
-            *own_part,
-            (0x181, FrameKind.DATA),
-            (0x080, FrameKind.FOREIGN),
-            (0x201, FrameKind.FOREIGN),
-        ]
-        assert det.foreign == 2 and det.foreign_by_cob[0x080] == det.foreign_by_cob[0x201] == 1
-        assert det.first_foreign == (0x080, b"", True)
+    except (OSError, can.CanError) as exc:
+        pytest.skip(f"no IPv4 multicast on this machine ({exc})")
+
+
+def _bus_pair(kind: str) -> tuple[can.BusABC, can.BusABC]:
+    if kind == "udp_multicast":
+        return _udp_multicast_pair()
+    if kind == "socketcan vcan0":
+        try:
+            return (
+                can.Bus(interface="socketcan", channel="vcan0", receive_own_messages=True),
+                can.Bus(interface="socketcan", channel="vcan0"),
+            )
+        except (OSError, can.CanError) as exc:
+            pytest.skip(f"no SocketCAN vcan0 on this machine ({exc})")
+    channel = f"guard-{kind}-{time.monotonic_ns()}"
+    own = kind == "virtual receive_own_messages"
+    return (
+        can.Bus(interface="virtual", channel=channel, receive_own_messages=own),
+        can.Bus(interface="virtual", channel=channel),
+    )
+
+
+@pytest.mark.parametrize(
+    "kind", ["virtual", "virtual receive_own_messages", "udp_multicast", "socketcan vcan0"]
+)
+def test_guard_on_real_python_can_buses(kind: str) -> None:
+    """The master's guarded bus on python-can's own interfaces (virtual without echo, virtual
+    with echo is_rx False, udp_multicast with echo is_rx True, SocketCAN where vcan0 exists):
+    the guard learns from the first SDO exchange whether the bus echoes; its own frames never
+    come out of recv; another client's SYNC and torque RPDO with the master's very data are
+    foreign; TPDOs and SDO answers are data."""
+    raw, other = _bus_pair(kind)
+    cfg = SeekerConfig()
+    master = guard_bus(raw, cfg)
+    sdo = b"\x40\x00\x10\x00\x00\x00\x00\x00"
+    try:
+        master.send(_frame(0x601, sdo))
+        got = [master.recv(1.0)]  # a real bus: the echo (if any) is in before the answer
+        other.send(_frame(0x581, b"\x43\x00\x10\x00\x92\x01\x02\x00"))
+        got.append(master.recv(1.0))
+        master.send(_frame(0x080, b""))
+        master.send(_frame(0x201, b"\x10\x00"))
+        for cob, data in ((0x181, bytes(8)), (0x080, b""), (0x201, b"\x10\x00")):
+            other.send(_frame(cob, data))
+        while (rx := master.recv(0.3)) is not None:
+            got.append(rx)
+        ids = [m.arbitration_id for m in got if m is not None]
+        assert ids == [0x581, 0x181, 0x080, 0x201]
+        guard = master.guard
+        assert guard.echo is (kind != "virtual")
+        assert guard.own == (0 if kind == "virtual" else 3)
+        assert guard.foreign_counts() == {0x080: 1, 0x201: 1}
+        assert guard.first_foreign is not None and guard.first_foreign[:2] == (0x080, b"")
     finally:
-        master.shutdown()
+        raw.shutdown()
         other.shutdown()
 
 
-def test_detector_echo_matching() -> None:
-    """Echo matching is by COB-ID and data, oldest first; an echo whose data the master never
-    sent is foreign; without echo every frame on a produced COB-ID is foreign (socketcand,
-    SocketCAN without receive_own_messages: one's own frames never come back)."""
+def test_own_frames_fifo_matching_and_learning() -> None:
+    """Matching is by COB-ID and data, oldest first (older ones whose echo was lost are
+    dropped); a frame whose data was never sent, or one more than was sent, is foreign; the
+    flag is_rx plays no part. An SDO answer before the request's echo says the bus does not
+    echo: nothing is remembered from then on and a frame identical to one sent is foreign.
+    A FIFO of ``depth`` frames never seen back says the same. Errors, remote and extended
+    frames are never own nor foreign."""
+    g = OwnFrames({0x201, 0x080, 0x601}, replies={0x581: 0x601}, depth=4)
+    g.sent(_frame(0x201, b"\x01\x00"))
+    g.sent(_frame(0x201, b"\x02\x00"))
+    assert g.classify(_frame(0x201, b"\x02\x00", rx=True)) is FrameKind.OWN
+    assert g.echo is True  # learned from the first match
+    assert g.classify(_frame(0x201, b"\x01\x00", rx=False)) is FrameKind.FOREIGN  # dropped
+    g.sent(_frame(0x080, b""))
+    assert g.classify(_frame(0x080, b"")) is FrameKind.OWN
+    assert g.classify(_frame(0x080, b"")) is FrameKind.FOREIGN  # one more than was sent
+    assert g.classify(_frame(0x201, b"\x09\x00")) is FrameKind.FOREIGN  # never sent
+    assert g.foreign_counts() == {0x080: 1, 0x201: 2}
+    assert g.classify(can.Message(arbitration_id=0x201, is_extended_id=True)) is FrameKind.DATA
+    assert g.classify(error_frame(0x201 & 0x3FF)) is FrameKind.ERROR
+    assert g.classify(remote_frame(0x201)) is FrameKind.REMOTE
+    for _ in range(10):  # bounded: a full FIFO drops its oldest once the bus is known to echo
+        g.sent(_frame(0x080, b""))
+    assert sum(g.classify(_frame(0x080, b"")) is FrameKind.OWN for _ in range(10)) == 4
 
-    def m(cob: int, data: bytes, rx: bool = False) -> can.Message:
-        return can.Message(arbitration_id=cob, data=data, is_extended_id=False, is_rx=rx)
+    quiet = OwnFrames({0x080, 0x601}, replies={0x581: 0x601}, depth=4)
+    quiet.sent(_frame(0x601, b"\x40\x00\x10\x00\x00\x00\x00\x00"))
+    assert quiet.classify(_frame(0x581, bytes(8))) is FrameKind.DATA
+    assert quiet.echo is False
+    quiet.sent(_frame(0x080, b""))
+    assert quiet.classify(_frame(0x080, b"")) is FrameKind.FOREIGN  # nothing remembered
+    assert quiet.own == 0
 
-    det = ForeignFrameDetector({0x201}, echoes_own=True)
-    det.sent(m(0x201, b"\x01\x00"))
-    det.sent(m(0x201, b"\x02\x00"))
-    assert det.classify(m(0x201, b"\x02\x00")) is FrameKind.OWN  # the first echo was lost
-    assert det.classify(m(0x201, b"\x01\x00")) is FrameKind.FOREIGN  # consumed already
-    det.sent(m(0x201, b"\x03\x00"))
-    assert det.classify(m(0x201, b"\x03\x00", rx=True)) is FrameKind.FOREIGN  # off the wire
-    assert det.classify(m(0x201, b"\x03\x00")) is FrameKind.OWN
-    assert det.classify(can.Message(arbitration_id=0x201, is_extended_id=True)) is FrameKind.DATA
-    assert det.classify(error_frame(0x201 & 0x3FF)) is FrameKind.ERROR
-    assert det.classify(remote_frame(0x201)) is FrameKind.REMOTE
-    plain = ForeignFrameDetector({0x080}, echoes_own=False)
-    plain.sent(m(0x080, b""))
-    assert plain.classify(m(0x080, b"")) is FrameKind.FOREIGN  # is_rx False: a local process
-    assert plain.classify(m(0x080, b"", rx=True)) is FrameKind.FOREIGN
+    full = OwnFrames({0x080}, depth=4)
+    for _ in range(5):  # the 5th finds 4 never seen back: no echo on this bus
+        full.sent(_frame(0x080, b""))
+    assert full.echo is False
+    assert full.classify(_frame(0x080, b"")) is FrameKind.FOREIGN
+    assert all(not q for q in full._pending.values())
 
 
-def test_socketcan_echo_setting_is_read_from_the_socket() -> None:
+def test_a_guarded_bus_drops_echoes_within_the_timeout_and_refuses_when_armed() -> None:
+    """GuardedBus.recv never returns an own frame (it reads on for the rest of the timeout);
+    armed, it refuses to send once a foreign frame was seen, naming it, and sends nothing."""
+    from drivers.foreign import ForeignMasterError
+
+    channel = f"armed-{time.monotonic_ns()}"
+    raw = can.Bus(interface="virtual", channel=channel, receive_own_messages=True)
+    other = can.Bus(interface="virtual", channel=channel)
+    bus = guard_bus(raw, SeekerConfig())
+    assert guard_bus(bus, SeekerConfig()) is bus
     try:
-        buses = [
-            can.Bus(interface="socketcan", channel="vcan0", receive_own_messages=o)
-            for o in (False, True)
-        ]
-    except (OSError, can.CanError) as exc:
-        pytest.skip(f"no SocketCAN vcan0 on this machine ({exc})")
-    try:
-        assert [bus_echoes_own(b) for b in buses] == [False, True]
+        bus.arm("the test")
+        bus.send(_frame(0x080, b""))
+        assert bus.recv(0.05) is None  # only our echo came
+        other.send(_frame(0x000, b"\x81\x00"))
+        assert bus.recv(0.5).arbitration_id == 0x000  # type: ignore[union-attr]
+        with pytest.raises(ForeignMasterError, match=r"NMT commands \(0x000\) 1 frame"):
+            bus.send(_frame(0x080, b""))
+        assert other.recv(0.05).arbitration_id == 0x080  # type: ignore[union-attr]
+        assert other.recv(0.05) is None  # the refused SYNC never went out
+        bus.arm(None)
+        bus.send(_frame(0x080, b""))  # disarmed: the loop brakes under its own control
+        assert other.recv(0.5) is not None
     finally:
-        for b in buses:
-            b.shutdown()
+        raw.shutdown()
+        other.shutdown()
 
 
 # --------------------------------------------------------------------------- decoding
@@ -522,7 +639,7 @@ def test_bus_watch_never_decodes_with_a_null_sink() -> None:
     safety.reset(0, 0)
     bus = can.Bus(interface="virtual", channel=f"watch-{time.monotonic_ns()}")
     try:
-        watch = BusWatch(cfg, bus, NullSink(), safety)
+        watch = BusWatch(cfg, guard_bus(bus, cfg), NullSink(), safety)
     finally:
         bus.shutdown()
     assert (

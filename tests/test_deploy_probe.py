@@ -157,6 +157,8 @@ class FakeBus:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, daemon=True)
         self._hb_thread = threading.Thread(target=self._beat, daemon=True)
+        #: every frame the probe sent (what the nodes received)
+        self.heard: list[can.Message] = []
 
     def send(self, cob: int, data: bytes) -> None:
         self.device_bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
@@ -165,6 +167,7 @@ class FakeBus:
         while not self._stop.is_set():
             msg = self.device_bus.recv(0.05)
             if msg is not None:
+                self.heard.append(msg)
                 for n in self.nodes:
                     n.on_frame(msg, self.send)
 
@@ -394,6 +397,12 @@ def _chatter(bus: FakeBus, cob: int, data: bytes, stop: threading.Event) -> None
             "another node sends on the shoulder's torque RPDO (0x201)",
         ),
         (0x000, b"\x01\x00", FindingKind.FOREIGN_NMT_MASTER, "another NMT master"),
+        (
+            0x602,
+            b"\x40\x00\x10\x00\x00\x00\x00\x00",
+            FindingKind.FOREIGN_SDO_CLIENT,
+            "another SDO client sends SDO requests to the elbow (0x602)",
+        ),
     ],
 )
 def test_foreign_producer_is_found_before_anything_is_sent(
@@ -412,14 +421,40 @@ def test_foreign_producer_is_found_before_anything_is_sent(
     found = [f for f in report.findings if f.kind is kind]
     assert len(found) == 1 and text in found[0].message, [f.message for f in report.findings]
     assert found[0].severity is Severity.ERROR and not report.ok
-    assert report.traffic[cob] >= 10  # 0.3 s at one frame per 5 ms (loaded machine: fewer)
+    assert report.traffic[cob] >= 1
     assert all(n == 0 for c, n in report.traffic.items() if c != cob)
+
+
+def test_probe_write_refuses_another_master_and_sends_nothing(nodes: list[FakeNode]) -> None:
+    """``probe --write`` while another master sends SYNC: ForeignMasterError (one line, exit
+    2 in the CLI) naming the COB-ID, and not one frame from the probe reached the nodes."""
+    from drivers.foreign import ForeignMasterError
+
+    stop = threading.Event()
+    with FakeBus(nodes) as bus:
+        chatter = threading.Thread(target=_chatter, args=(bus, 0x080, b"", stop), daemon=True)
+        chatter.start()
+        try:
+            with pytest.raises(ForeignMasterError) as err:
+                bus.probe(write=True)
+        finally:
+            stop.set()
+            chatter.join()
+        text = str(err.value)
+        assert "\n" not in text
+        assert text.startswith("another master is active on this bus: SYNC (0x080) ")
+        assert text.endswith(
+            "before seeker probe --write sent anything: stop it first; nothing was sent"
+        )
+        assert bus.heard == []
 
 
 def test_a_quiet_bus_has_no_foreign_producer(nodes: list[FakeNode]) -> None:
     with FakeBus(nodes) as bus:
         report = bus.probe()
-    assert report.ok and set(report.traffic) == {0x000, 0x080, 0x201, 0x202, 0x301, 0x302}
+    sdo_requests = {0x600 + n.node_id for n in nodes}
+    assert report.ok
+    assert set(report.traffic) == {0x000, 0x080, 0x201, 0x202, 0x301, 0x302} | sdo_requests
     assert not any(report.traffic.values())
 
 

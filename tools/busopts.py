@@ -95,10 +95,13 @@ def bus_spec_from_args(
     interface: str | None = getattr(args, "interface", None)
     channel: str | None = getattr(args, "channel", None)
     bitrate: int | None = getattr(args, "bitrate", None)
-    host, port = _server(args, extra, any_port)
+    effective_interface = interface if interface is not None else bus.interface
+    # --bus-kwargs host=/port= name the socketcand server; for another interface they are
+    # its own keyword arguments (udp_multicast's port)
+    server_kwargs = extra if effective_interface in ("", SOCKETCAND) else {}
+    host, port = _server(args, server_kwargs, any_port)
     if bitrate is not None and bitrate <= 0:
         raise ConfigError("--bitrate", bitrate, "a positive bitrate in bit/s, e.g. 1000000")
-    effective_interface = interface if interface is not None else bus.interface
     if (host is not None or port is not None) and effective_interface not in ("", SOCKETCAND):
         raise ConfigError(
             "--host/--port",

@@ -47,6 +47,7 @@ from drivers.bus import BusSpec, open_bus, socketcand_spec
 from drivers.cia301 import connect_network, release_network, resume_network
 from drivers.config import SeekerConfig, load_config, validate
 from drivers.errors import BusError, ConfigError, DeviceError
+from drivers.foreign import guard_bus, listen_for_master
 from drivers.robot import Robot, load_robot
 from sim.simulator import FrameLoss
 
@@ -419,9 +420,13 @@ def run_trial(
     robot = load_robot(cfg)
     tp, req = _plan(cfg, robot, req)
     with contextlib.ExitStack() as stack:
-        bus = _open_trial_bus(stack, req, sim_cfg, sim_config_path)
+        # every frame in and out passes one own-frame guard (drivers.foreign)
+        bus = guard_bus(_open_trial_bus(stack, req, sim_cfg, sim_config_path), cfg)
         network = connect_network(bus)  # the notifier's cycle by the kind of bus
         stack.callback(release_network, network)
+        # on a bus it joins, nothing is sent while another master is active; its own
+        # simulator (twin or subprocess on a private port) has no other master
+        listen_for_master(bus, cfg.bus.listen_first_ms if req.bus else 0, "seeker trial")
         client = None
         before_enable = None
         if cfg.sim_control.node_id:

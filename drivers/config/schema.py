@@ -179,6 +179,15 @@ class BusConfig:
     bitrate: Bitrate = F(1_000_000, "nominal bitrate [bit/s] of the interface and every node")
     host: Str = F("127.0.0.1", "socketcand server host", min_length=1)
     port: Int = F(29536, "socketcand server TCP port", ge=1, le=65535)
+    listen_first_ms: Int = F(
+        300,
+        "how long a command that writes to the drives (seeker trial on a bus it joins, probe "
+        "--write) listens before its first frame [ms]; SYNC, NMT, RPDOs or SDO requests to "
+        "the configured nodes from another master in that window refuse the command (exit 2, "
+        "nothing sent); 0 = do not listen (only where no other master can be on the bus)",
+        ge=0,
+        le=10_000,
+    )
     kwargs: dict[str, Any] = Field(
         default_factory=dict,
         description="extra keyword arguments for can.Bus",

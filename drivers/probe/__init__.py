@@ -42,6 +42,7 @@ from drivers.cia301 import (
 )
 from drivers.config import SeekerConfig
 from drivers.errors import BusError
+from drivers.foreign import ForeignMasterError, foreign_text, guard_bus
 from drivers.pdo import mapping_entry, mapping_word
 from drivers.probe.checker import READ_ATTEMPTS
 from drivers.probe.drive import CST_SUPPORTED_BIT, ENCODER_RESOLUTION
@@ -64,7 +65,6 @@ from drivers.probe.traffic import (
     budget_findings,
     foreign_findings,
     listen_for_producers,
-    master_cob_ids,
 )
 from drivers.probe.write import write_all
 
@@ -106,17 +106,21 @@ def probe(
     write: bool = False,
     timeout_s: float = 0.3,
     listen_s: float | None = None,
-    listen_first_s: float = LISTEN_FIRST_S,
+    listen_first_s: float | None = None,
 ) -> ProbeReport:
     """Scan ``bus`` and compare it with ``cfg`` (see the module docstring).
 
     bus: an open python-can bus nobody else is reading during the probe (it stays open).
     timeout_s: SDO answer timeout per transfer [s]. listen_s: how long to listen for
     heartbeats [s] (default: 2.5 configured heartbeat periods, at least 0.25 s).
-    listen_first_s: how long to listen for foreign producers before sending anything [s].
+    listen_first_s: how long to listen for foreign producers before sending anything [s]
+    (default ``bus.listen_first_ms``); with ``write`` any refuses (ForeignMasterError).
     Raises BusError when the bus fails; every mismatch is a finding, not an exception.
     """
     window = heartbeat_window_s(cfg) if listen_s is None else listen_s
+    if listen_first_s is None:
+        listen_first_s = cfg.bus.listen_first_ms / 1000.0
+    bus = guard_bus(bus, cfg)  # the probe's own frames never count as another producer's
     try:
         # canopen's notifier on a short receive cycle: release_network() must really end
         # its thread, or it would steal frames from whoever reads the bus next
@@ -124,7 +128,12 @@ def probe(
     except (can.CanError, ValueError) as exc:
         raise BusError(f"cannot listen on the bus: {exc}") from exc
     try:
-        traffic = listen_for_producers(network, master_cob_ids(cfg), listen_first_s)
+        traffic = listen_for_producers(bus, listen_first_s)
+        if write and any(traffic.values()):  # --write never talks to another master's drives
+            raise ForeignMasterError(
+                f"{foreign_text(bus.guard, bus.names)} in the {listen_first_s * 1000:.0f} ms "
+                "before seeker probe --write sent anything: stop it first; nothing was sent"
+            )
         disc = scan(bus, network, window)
         confirm_missing(network, cfg, disc, timeout_s)
         wrote = wake(network, cfg, disc, timeout_s) if write else []

@@ -45,6 +45,7 @@ class FindingKind(Enum):
     FOREIGN_SYNC_PRODUCER = "foreign-sync-producer"
     FOREIGN_PDO_TRAFFIC = "foreign-pdo-traffic"
     FOREIGN_NMT_MASTER = "foreign-nmt-master"
+    FOREIGN_SDO_CLIENT = "foreign-sdo-client"
     WRITE_REFUSED = "write-refused"
     WRITE_FAILED = "write-failed"
 

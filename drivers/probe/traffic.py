@@ -1,63 +1,41 @@
 """Bus traffic before the probe writes anything, and the load budget of the configured PDOs.
 
-A CANopen bus has one SYNC producer and one producer per PDO COB-ID: the COB-IDs this master
-produces (SYNC, the drives' RPDOs, NMT commands, :func:`master_cob_ids`) must be quiet while
-seeker is not running. :func:`listen_for_producers` counts the frames seen on them during a
-short window (canopen's listener already drops error and remote frames);
-:func:`foreign_findings` turns counts into findings. Any classifier of foreign frames with
-the same interface (a set of COB-IDs in, counts per COB-ID out) can stand in for
-:func:`listen_for_producers`.
+A CANopen bus has one SYNC producer, one NMT master and one producer per PDO COB-ID, and an
+SDO server one client at a time: the COB-IDs only seeker's master may send on
+(:func:`drivers.foreign.watched_cob_ids`: SYNC, NMT, the drives' RPDOs, SDO requests to the
+configured nodes) must be quiet while seeker is not running. The probe opens the bus behind
+the master's own-frame guard (:class:`drivers.foreign.GuardedBus`), which counts what another
+producer sends there; :func:`listen_for_producers` reads those counts after a window in
+which the probe sent nothing, and :func:`foreign_findings` turns them into findings.
 """
 
 from __future__ import annotations
 
-import threading
 import time
-from collections.abc import Iterable
 from typing import Any
-
-import canopen
 
 from drivers.budget import BusBudget
 from drivers.config import SeekerConfig
-from drivers.foreign import produced_cob_ids
+from drivers.foreign import GuardedBus, watched_cob_ids
+from drivers.frames import FunctionCode
 from drivers.nmt import NMT_COB_ID
 from drivers.probe.report import Finding, FindingKind
 
-#: how long the probe listens before it sends anything [s]
+#: how long the probe listens before it sends anything, by default [s] (bus.listen_first_ms)
 LISTEN_FIRST_S = 0.3
 
 
 def master_cob_ids(cfg: SeekerConfig) -> dict[int, str]:
-    """COB-ID -> what it is, for every COB-ID the seeker controller produces (the same set the
-    controller's foreign-frame detector watches, :func:`drivers.foreign.produced_cob_ids`)."""
-    return {
-        cob: what.text(cfg.drives[i].name if i >= 0 else "")
-        for cob, (what, i) in produced_cob_ids(cfg).items()
-    }
+    """COB-ID -> what it is, for every COB-ID only the seeker master may send on (the set the
+    controller's own-frame guard watches, :func:`drivers.foreign.watched_cob_ids`)."""
+    return watched_cob_ids(cfg)
 
 
-def listen_for_producers(
-    network: canopen.Network, cob_ids: Iterable[int], window_s: float = LISTEN_FIRST_S
-) -> dict[int, int]:
-    """Frames seen on each of ``cob_ids`` during ``window_s`` (the network's notifier runs)."""
-    ids = sorted(set(cob_ids))
-    counts = dict.fromkeys(ids, 0)
-    lock = threading.Lock()
-
-    def seen(can_id: int, data: bytearray, timestamp: float) -> None:
-        with lock:
-            counts[can_id] += 1
-
-    for cob in ids:
-        network.subscribe(cob, seen)
-    try:
-        time.sleep(window_s)
-    finally:
-        for cob in ids:
-            network.unsubscribe(cob, seen)
-    with lock:
-        return dict(counts)
+def listen_for_producers(bus: GuardedBus, window_s: float = LISTEN_FIRST_S) -> dict[int, int]:
+    """Foreign frames on each watched COB-ID after ``window_s`` in which nothing was sent
+    (a canopen notifier reads ``bus`` meanwhile)."""
+    time.sleep(window_s)
+    return dict.fromkeys(sorted(bus.guard.watched), 0) | bus.guard.foreign_counts()
 
 
 def foreign_findings(
@@ -77,6 +55,9 @@ def foreign_findings(
         elif cob == NMT_COB_ID:
             kind = FindingKind.FOREIGN_NMT_MASTER
             text = f"another NMT master sends NMT commands (0x000) on this bus ({seen})"
+        elif FunctionCode.SDO_RX.value < cob <= FunctionCode.SDO_RX.value + 0x7F:
+            kind = FindingKind.FOREIGN_SDO_CLIENT
+            text = f"another SDO client sends {what} (0x{cob:03X}) on this bus ({seen})"
         else:
             kind = FindingKind.FOREIGN_PDO_TRAFFIC
             text = f"another node sends on {what} (0x{cob:03X}) on this bus ({seen})"
