@@ -295,8 +295,8 @@ class GuardedBus(can.BusABC):
         """Raise :class:`ForeignMasterError` when armed and a foreign frame was seen."""
         if self._refusing is not None and self.guard.foreign:
             raise ForeignMasterError(
-                f"{foreign_text(self.guard, self.names)}, seen while {self._refusing}: "
-                "it stops and sends nothing more"
+                f"{foreign_text(self.guard, self.names)}, seen by {self._refusing} before its "
+                "control loop: it stops and sends nothing more"
             )
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
