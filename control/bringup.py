@@ -88,11 +88,16 @@ class BringUp:
         bus: can.BusABC,
         sink: TelemetrySink,
         network: canopen.Network | None = None,
+        rest_wait_s: float = REST_WAIT_S,
     ) -> None:
         """``network``: a canopen Network already on ``bus`` (e.g. shared with the
-        simulation-control client); None makes one. Its notifier is stopped after start."""
+        simulation-control client); None makes one. Its notifier is stopped after start.
+        ``rest_wait_s``: how long each braking SYNC of the shutdown waits for the drives'
+        motion TPDOs (a lockstep trial waits as its cycle does, so that a loaded host does
+        not end the braking early and the final pose is the same on every bus)."""
         self.cfg = cfg
         self.bus = bus
+        self._rest_wait_s = rest_wait_s
         #: a bus whose send() has every node act on the frame before it returns (the
         #: in-process twin) needs no wall-clock moment for the nodes after an NMT command
         self._settle_s = 0.0 if getattr(bus, "dispatches_synchronously", False) else NMT_SETTLE_S
@@ -344,7 +349,7 @@ class BringUp:
         for _ in range(SHUTDOWN_SYNCS):
             self._sync()
             speeds = [float("inf"), float("inf")]
-            end = time.monotonic() + REST_WAIT_S
+            end = time.monotonic() + self._rest_wait_s
             while time.monotonic() < end and float("inf") in speeds:
                 msg = self.bus.recv(max(end - time.monotonic(), 0.0))
                 if msg is None:

@@ -23,7 +23,7 @@ import canopen
 import numpy as np
 
 from control.actuator import Actuator, TorqueActuator
-from control.bringup import BringUp
+from control.bringup import REST_WAIT_S, BringUp
 from control.computed_torque import ComputedTorque, EnvelopeReport, torque_envelope
 from control.loop import ControlLoop, LoopOutcome, Pacing
 from control.plans import (
@@ -304,7 +304,10 @@ def run_controller(
     act = actuator if actuator is not None else TorqueActuator()  # None: the real drives
     guarded = guard_bus(bus, cfg)  # one own-frame guard for bring-up and the loop
     loop = build_loop(cfg, robot, guarded, tp, pacing, out_sink, act)
-    bring = BringUp(cfg, guarded, out_sink, network)
+    rest_wait_s = REST_WAIT_S
+    if pacing is Pacing.LOCKSTEP:
+        rest_wait_s = max(rest_wait_s, cfg.control.lockstep_timeout_ms / 1000.0)
+    bring = BringUp(cfg, guarded, out_sink, network, rest_wait_s)
     stand_down = False
     # interruptible also over bring-up and shutdown: a signal never cuts them short; the
     # realtime set-up (GC, memory locking) before the drives are enabled

@@ -38,7 +38,7 @@ def ready_line(proc: subprocess.Popen[str], word: str) -> str:
     if line is None:
         stop(proc)
         assert proc.stderr is not None
-        raise AssertionError(f"no {word!r} line from {proc.args}: {proc.stderr.read()[-2000:]}")
+        raise AssertionError(f"no {word!r} line from {proc.args!r}: {proc.stderr.read()[-2000:]}")
     return line
 
 

@@ -47,7 +47,7 @@ from drivers.bus import BusSpec, open_bus, socketcand_spec
 from drivers.cia301 import connect_network, release_network, resume_network
 from drivers.config import SeekerConfig, load_config, validate
 from drivers.errors import BusError, ConfigError, DeviceError
-from drivers.foreign import guard_bus, listen_for_master
+from drivers.foreign import GuardedBus, guard_bus, listen_for_master
 from drivers.robot import Robot, load_robot
 from sim.simulator import FrameLoss
 
@@ -420,13 +420,7 @@ def run_trial(
     robot = load_robot(cfg)
     tp, req = _plan(cfg, robot, req)
     with contextlib.ExitStack() as stack:
-        # every frame in and out passes one own-frame guard (drivers.foreign)
-        bus = guard_bus(_open_trial_bus(stack, req, sim_cfg, sim_config_path), cfg)
-        network = connect_network(bus)  # the notifier's cycle by the kind of bus
-        stack.callback(release_network, network)
-        # on a bus it joins, nothing is sent while another master is active; its own
-        # simulator (twin or subprocess on a private port) has no other master
-        listen_for_master(bus, cfg.bus.listen_first_ms if req.bus else 0, "seeker trial")
+        bus, network = _connect(stack, cfg, req, sim_cfg, sim_config_path)
         client = None
         before_enable = None
         if cfg.sim_control.node_id:
@@ -483,6 +477,24 @@ def run_trial(
             result.recording_error = stats.error
         return result
     raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _connect(
+    stack: contextlib.ExitStack,
+    cfg: SeekerConfig,
+    req: TrialRequest,
+    sim_cfg: SeekerConfig,
+    sim_config_path: str | None,
+) -> tuple[GuardedBus, canopen.Network]:
+    """The trial's bus behind the master's own-frame guard (drivers.foreign) and its canopen
+    network, once nobody else is mastering it: on a bus it joins, the trial first listens
+    ``bus.listen_first_ms`` and refuses (ForeignMasterError, nothing sent) when another
+    master is active; its own simulator (twin, subprocess on a private port) has none."""
+    bus = guard_bus(_open_trial_bus(stack, req, sim_cfg, sim_config_path), cfg)
+    network = connect_network(bus)  # the notifier's cycle by the kind of bus
+    stack.callback(release_network, network)
+    listen_for_master(bus, cfg.bus.listen_first_ms if req.bus else 0, "seeker trial")
+    return bus, network
 
 
 def may_handle_signals() -> bool:
