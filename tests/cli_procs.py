@@ -32,7 +32,7 @@ def seeker(*args: str) -> subprocess.Popen[str]:
 def ready_line(proc: subprocess.Popen[str], word: str) -> str:
     """The first stdout line of ``proc`` containing ``word`` (AssertionError with its
     stderr when it exits first)."""
-    from tools.trial_runner import wait_for_line
+    from tools.trial.runner import wait_for_line
 
     line = wait_for_line(proc, (word,), START_TIMEOUT_S)
     if line is None:

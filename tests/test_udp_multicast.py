@@ -33,7 +33,7 @@ from control.bringup import SHUTDOWN_SYNCS
 from control.loop import Pacing
 from drivers.bus import BusSpec
 from drivers.config import SeekerConfig
-from tools.trial_runner import TrialRequest, TrialResult, run_trial
+from tools.trial.runner import TrialRequest, TrialResult, run_trial
 
 pytestmark = pytest.mark.slow
 
