@@ -34,7 +34,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import pytest
@@ -48,6 +48,12 @@ TEMPLATE = re.compile(r"\.\.\.|…|<[^>]*>|\b(N|PORT|HOST|FILE|DIR)\b")
 EXIT_HINT = re.compile(r"\bexit (\d+)\b")
 # make targets that are checked with `make -n`: the suite itself, and the full benchmark run
 MAKE_DRY = {"test", "bench"}
+#: the udp_multicast group the documents print (python-can's default IPv4 group); each test
+#: runs its commands on a group and UDP port of its own instead, since a socket bound to a
+#: UDP port receives every group joined on the host, and other runs share this machine
+DOC_GROUP = "-c 239.74.163.2"
+#: a simulator that joins a python-can bus (-i other than socketcand): ready when attached
+JOINS_BUS = re.compile(r"(-i|--interface)[ =](?!socketcand\b)\S+")
 
 
 @dataclass(frozen=True)
@@ -266,10 +272,36 @@ def _wait_listening(proc: subprocess.Popen[str], cmd: str, timeout_s: float = 30
     pytest.fail(f"`{cmd}` is not listening on port {port} after {timeout_s} s")
 
 
+def _isolated(doc: DocCommand) -> DocCommand:
+    """``doc`` with the documents' udp_multicast group replaced by one of this test's own."""
+    if not any(DOC_GROUP in c for c in (doc.command, *doc.background)):
+        return doc
+    import random
+
+    mine = f"-c 239.74.{random.randint(20, 250)}.{random.randint(20, 250)} --bus-kwargs "
+    mine += f"port={random.randint(40000, 60000)}"
+    return replace(
+        doc,
+        command=doc.command.replace(DOC_GROUP, mine),
+        background=tuple(c.replace(DOC_GROUP, mine) for c in doc.background),
+    )
+
+
+def _wait_attached(proc: subprocess.Popen[str], cmd: str, timeout_s: float = 60.0) -> None:
+    from tools.trial.runner import wait_for_line
+
+    if wait_for_line(proc, ("attached to",), timeout_s) is None:
+        _, err = proc.communicate() if proc.poll() is not None else ("", "")
+        pytest.fail(f"`{cmd}` did not attach to its bus within {timeout_s} s: {err[-1500:]}")
+
+
 def _wait_ready(proc: subprocess.Popen[str], cmd: str) -> None:
-    """Until a background server serves: its port (seeker sim/bus, dask scheduler) or, for a
-    dask worker, its registration with the scheduler it names."""
-    if _subcommand(cmd) in ("sim", "bus") or cmd.startswith("dask scheduler"):
+    """Until a background server serves: its port (seeker sim/bus, dask scheduler), the bus
+    it joins (seeker sim -i ...) or, for a dask worker, its registration with the scheduler
+    it names."""
+    if _subcommand(cmd) == "sim" and JOINS_BUS.search(cmd):
+        _wait_attached(proc, cmd)
+    elif _subcommand(cmd) in ("sim", "bus") or cmd.startswith("dask scheduler"):
         _wait_listening(proc, cmd)
     elif cmd.startswith("dask worker"):
         from distributed import Client
@@ -296,7 +328,7 @@ def _run_make(doc: DocCommand) -> None:
 def _run_server_alone(doc: DocCommand, cwd: Path) -> None:
     proc = _start(doc.command, cwd)
     if _subcommand(doc.command) in ("sim", "bus"):
-        _wait_listening(proc, doc.command)
+        _wait_ready(proc, doc.command)
     time.sleep(2.0)
     assert proc.poll() is None, f"`{doc.command}` stopped by itself: {proc.communicate()[1]}"
     code, _, err = _stop(proc)
@@ -304,13 +336,34 @@ def _run_server_alone(doc: DocCommand, cwd: Path) -> None:
     _no_traceback(err, doc.command)
 
 
+def _dump_listening(proc: subprocess.Popen[str], timeout_s: float = 60.0) -> str:
+    """Wait until `seeker dump` reads its bus (its "# listening on" line on stderr), so that
+    the Ctrl-C that ends it never lands in its imports on a loaded machine; returns what it
+    printed on stderr until then."""
+    import selectors
+
+    assert proc.stderr is not None
+    seen = ""
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stderr, selectors.EVENT_READ)
+        end = time.monotonic() + timeout_s
+        while "# listening on" not in seen and time.monotonic() < end and proc.poll() is None:
+            if sel.select(timeout=0.2):
+                seen += proc.stderr.readline()
+    return seen
+
+
 def _run_foreground(doc: DocCommand, cwd: Path) -> tuple[int, str, str]:
     if is_server(doc.command) and not HARDWARE.search(doc.command):
         # e.g. `seeker sim ... & seeker dump ...`: the reader runs until Ctrl-C
-        proc = _start(doc.command, cwd)
+        server = _start(doc.command, cwd)
+        first = _dump_listening(server) if _subcommand(doc.command) == "dump" else ""
         time.sleep(3.0)
-        assert proc.poll() is None, f"`{doc.command}` stopped by itself: {proc.communicate()[1]}"
-        code, out, err = _stop(proc)
+        assert server.poll() is None, (
+            f"`{doc.command}` stopped by itself: {server.communicate()[1]}"
+        )
+        code, out, err = _stop(server)
+        err = first + err
         assert code in (0, 130, -signal.SIGINT), f"exit {code} on Ctrl-C: {err[-1500:]}"
         return 0, out, err
     proc = subprocess.run(
@@ -333,6 +386,7 @@ def test_documented_command_runs_as_written(doc: DocCommand, tmp_path: Path) -> 
     if doc.words[0] == "make":
         _run_make(doc)
         return
+    doc = _isolated(doc)
     cwd = _workdir(tmp_path)
     servers = [(c, _start(c, cwd)) for c in doc.background]
     try:

@@ -51,6 +51,18 @@ def test_command_line_overrides() -> None:
     assert spec.kwargs == {"host": "127.0.0.1", "port": 1234, "tcp_tune": True}
 
 
+def test_bus_kwargs_port_is_udp_multicasts_own() -> None:
+    """--bus-kwargs port= names the socketcand server only for socketcand (or the default
+    bus); for udp_multicast it is the interface's own UDP port (issue 24), and --port stays
+    a socketcand option."""
+    argv = ["-i", "udp_multicast", "-c", "239.74.163.2", "--bus-kwargs", "port=45000"]
+    spec = bus_spec_from_args(_parse(argv), SeekerConfig())
+    assert (spec.interface, spec.channel, spec.embedded) == ("udp_multicast", "239.74.163.2", False)
+    assert spec.kwargs == {"port": 45000}
+    with pytest.raises(ConfigError, match="only for socketcand"):
+        bus_spec_from_args(_parse(["-i", "udp_multicast", "--port", "45000"]), SeekerConfig())
+
+
 def test_config_file_interface() -> None:
     cfg = SeekerConfig(bus=BusConfig(interface="socketcan", channel="can0"))
     spec = bus_spec_from_args(_parse([]), cfg)
