@@ -13,7 +13,7 @@ having dealt with it:
   ``BUS_OFF`` / ``CAN_RESTARTED``; the other classes are counted) and logged decoded;
 - a **remote frame** (a request, no data): counted and logged;
 - a **foreign frame**: data on a COB-ID only this master may send on (SYNC, the drives'
-  RPDOs, NMT, SDO requests to its nodes) that it did not send
+  RPDOs, NMT, SDO requests to its drives) that it did not send
   (:class:`drivers.foreign.OwnFrames`): a controlled stop ``FOREIGN_PRODUCER`` whose one
   line names the COB-ID ("another node sends SYNC (0x080) on this bus"), the first one
   logged with its data.
@@ -32,7 +32,7 @@ from control.safety import SafetyMonitor
 from control.telemetry import LogLevel, TelemetrySink
 from drivers.can_errors import FATAL_CLASSES, decode_error_frame, flagged_id
 from drivers.config import SeekerConfig
-from drivers.foreign import GuardedBus, Produced, produced_cob_ids, sdo_replies
+from drivers.foreign import GuardedBus, Produced, produced_cob_ids
 from drivers.frames import FunctionCode
 
 _SDO_REQUEST = FunctionCode.SDO_RX.value
@@ -52,14 +52,13 @@ class BusWatch:
     ) -> None:
         self.detector = bus.guard
         self._names = dict(bus.names)
-        # node index as SafetyMonitor.NODE_NAMES counts (drives 0, 1, sensor 2; others -1)
-        index = {d.node_id: i for i, d in enumerate(cfg.drives)} | {cfg.sensor.node_id: 2}
+        # while the loop runs: SDO requests to its drives are another master's (the sensor's
+        # and the simulation-control node's may come from a tool that reads or injects)
         self._produced: dict[int, tuple[Produced, int]] = {
-            request: (Produced.SDO_REQUEST, index.get(request - _SDO_REQUEST, -1))
-            for request in sdo_replies(cfg).values()
+            _SDO_REQUEST + d.node_id: (Produced.SDO_REQUEST, i) for i, d in enumerate(cfg.drives)
         }
         self._produced.update(produced_cob_ids(cfg))
-        self._ids = self.detector.watched
+        self._ids = frozenset(self._produced)
         self._sink = sink
         self._safety = safety
         self.error_frames = 0
