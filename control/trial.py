@@ -24,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from control.actuator import Actuator, TorqueActuator
-from control.bringup import BringUp
+from control.bringup import REST_WAIT_S, BringUp
 from control.computed_torque import ComputedTorque, EnvelopeReport, torque_envelope
 from control.loop import ControlLoop, LoopOutcome, Pacing
 from control.plans import (
@@ -41,6 +41,7 @@ from control.safety import SafetyLimits, SafetyMonitor, StopReason
 from control.telemetry import LogLevel, NullSink, TelemetrySink
 from drivers.config import SeekerConfig
 from drivers.errors import TrialError
+from drivers.foreign import ForeignMasterError, guard_bus
 from drivers.link import bus_failures
 from drivers.robot import Robot
 from planner.cost import expected_time_s, total_times_s
@@ -340,20 +341,30 @@ def run_controller(
     """
     out_sink: TelemetrySink = sink if sink is not None else NullSink()
     act = actuator if actuator is not None else TorqueActuator()  # None: the real drives
-    loop = build_loop(cfg, robot, bus, tp, pacing, out_sink, act)
-    bring = BringUp(cfg, bus, out_sink, network)
+    guarded = guard_bus(bus, cfg)  # one own-frame guard for bring-up and the loop
+    loop = build_loop(cfg, robot, guarded, tp, pacing, out_sink, act)
+    rest_wait_s = REST_WAIT_S
+    if pacing is Pacing.LOCKSTEP:
+        rest_wait_s = max(rest_wait_s, cfg.control.lockstep_timeout_ms / 1000.0)
+    bring = BringUp(cfg, guarded, out_sink, network, rest_wait_s)
+    stand_down = False
     # interruptible also over bring-up and shutdown: a signal never cuts them short; the
     # realtime set-up (GC, memory locking) before the drives are enabled
     with loop.interruptible(), loop.realtime():
         try:
             with bus_failures(bus, "bring-up"):
                 bring.start(enable=act.enables_drives, before_enable=before_enable)
+            guarded.check()  # another master appeared during bring-up (armed bus)
             loop.sensor_on = bring.sensor_on_at_start
             if loop.stop_requested:
                 raise KeyboardInterrupt
             outcome = loop.run()
+        except ForeignMasterError:
+            stand_down = True  # the bus is another master's: send nothing more
+            raise
         finally:
-            bring.shutdown(quick_stop=True)
+            if not stand_down:
+                bring.shutdown(quick_stop=True)
     failure = bring.shutdown_failure
     if failure is not None and failure not in outcome.message:  # said once, in the stop line
         outcome = replace(

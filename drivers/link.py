@@ -54,12 +54,15 @@ def check_link(bus: object) -> str | None:
     """:func:`link_failure`, after reading what is pending to see whether the server closed
     the connection since the last read (the frames read are dropped: call it outside the
     cycle, e.g. on a stop reason that may have a lost link behind it)."""
-    if isinstance(bus, CheckedSocketcandBus) and bus.link_failure is None:
+    link = bus
+    while not isinstance(link, CheckedSocketcandBus) and hasattr(link, "inner"):
+        link = link.inner  # a wrapper (drivers.foreign.GuardedBus): its socketcand link
+    if isinstance(link, CheckedSocketcandBus) and link.link_failure is None:
         with contextlib.suppress(can.CanError):  # LinkLost: the failure is recorded
             for _ in range(_DRAIN_LIMIT):  # what arrived before a close hides the close
-                if bus.recv(0.0) is None:
+                if link.recv(0.0) is None:
                     break
-    return link_failure(bus)
+    return link_failure(link)
 
 
 #: frames check_link reads at most to reach a close behind them

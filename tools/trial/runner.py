@@ -48,6 +48,7 @@ from drivers.bus import BusSpec, open_bus, socketcand_spec
 from drivers.cia301 import connect_network, release_network, resume_network
 from drivers.config import SeekerConfig
 from drivers.errors import BusError, ConfigError, DeviceError
+from drivers.foreign import GuardedBus, guard_bus, listen_for_master
 from drivers.link import bus_failures
 from drivers.robot import Robot, load_robot
 from drivers.validation import load_config, validate
@@ -424,11 +425,7 @@ def run_trial(
     robot = load_robot(cfg)
     tp, req = _plan(cfg, robot, req)
     with contextlib.ExitStack() as stack:
-        bus = _open_trial_bus(stack, req, sim_cfg, sim_config_path)
-        # a bus lost at any point (the simulator killed) is one line, not a traceback
-        stack.enter_context(bus_failures(bus, "the trial"))
-        network = connect_network(bus)  # the notifier's cycle by the kind of bus
-        stack.callback(release_network, network)
+        bus, network = _connect(stack, cfg, req, sim_cfg, sim_config_path)
         client = None
         before_enable = None
         if cfg.sim_control.node_id:
@@ -481,6 +478,26 @@ def run_trial(
             result.recording_error = stats.error
         return result
     raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _connect(
+    stack: contextlib.ExitStack,
+    cfg: SeekerConfig,
+    req: TrialRequest,
+    sim_cfg: SeekerConfig,
+    sim_config_path: str | None,
+) -> tuple[GuardedBus, canopen.Network]:
+    """The trial's bus behind the master's own-frame guard (drivers.foreign) and its canopen
+    network, once nobody else is mastering it: on a bus it joins, the trial first listens
+    ``bus.listen_first_ms`` and refuses (ForeignMasterError, nothing sent) when another
+    master is active; its own simulator (twin, subprocess on a private port) has none."""
+    bus = guard_bus(_open_trial_bus(stack, req, sim_cfg, sim_config_path), cfg)
+    # a bus lost at any point (the simulator killed) is one line, not a traceback
+    stack.enter_context(bus_failures(bus, "the trial"))
+    network = connect_network(bus)  # the notifier's cycle by the kind of bus
+    stack.callback(release_network, network)
+    listen_for_master(bus, cfg.bus.listen_first_ms if req.bus else 0, "seeker trial")
+    return bus, network
 
 
 def may_handle_signals() -> bool:
