@@ -150,7 +150,7 @@ def test_report_refuses_a_remote_url_in_one_line() -> None:
         (["plan", "--plot", "{dir}"], "--plot"),
         (["plan", "--plot", "{missing}/p.png"], "--plot"),
         (["plan", "--path", "raster", "--plot", "{missing}/p.png"], "--plot"),
-        (["campaign", "--targets", "1", "--out", "{missing}/c"], "--out"),
+        (["campaign", "--targets", "1", "--out", "{file}/c"], "--out"),
         (["campaign", "--targets", "1", "--out", "{file}"], "--out"),
         (["bench", "--out", "{dir}"], "--out"),
         (["bench", "--out", "{missing}/B.md"], "--out"),

@@ -1,11 +1,12 @@
 """The one check of every output option (``--out``, ``--plot``) before a command runs.
 
-A command that writes a file or a directory refuses, in one line naming the option
+A command that writes a file refuses, in one line naming the option
 (:class:`drivers.errors.ConfigError`, exit 2) and before it opens a bus or plans anything,
 a path whose parent directory does not exist (nothing is created on the way, e.g. at the
-filesystem root) and a directory given where a file is written (or a file where a directory
-is). fsspec URLs of a remote filesystem (``s3://``, ``memory://``) are left to the store;
-``file://`` URLs are checked as the local paths they are.
+filesystem root) and a directory given where a file is written; a command that writes a
+directory (a campaign) creates it and its parents, and refuses a file given for it. fsspec
+URLs of a remote filesystem (``s3://``, ``memory://``) are left to the store; ``file://``
+URLs are checked as the local paths they are.
 """
 
 from __future__ import annotations
@@ -52,12 +53,20 @@ def check_output_file(option: str, value: str, suffixes: tuple[str, ...] = ()) -
 
 
 def check_output_dir(option: str, value: str) -> str:
-    """``value`` as a directory the command may create or add to (ConfigError naming
-    ``option`` otherwise): not an existing file, in an existing directory."""
+    """``value`` as a directory the command may create (with its parents, as ``mkdir -p``:
+    a campaign's documented home is ``build/c`` on a fresh clone) or add to; ConfigError
+    naming ``option`` when it, or a parent of it, is an existing file."""
     path = local_path(value)
     if path is None:
         return value
-    if path.exists() and not path.is_dir():
-        raise ConfigError(option, value, "a directory, not a file")
-    _check_parent(option, value, path, "a directory")
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                what = (
+                    "a directory, not a file"
+                    if p == path
+                    else f"a directory ({str(p)!r} is a file)"
+                )
+                raise ConfigError(option, value, what)
+            break
     return value
