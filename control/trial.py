@@ -1,11 +1,16 @@
-"""One trial on the controller's side: validate and plan it, then run it over a bus.
+"""One trial on the controller's side: plan it, then run it over a bus.
 
-:func:`prepare_trial` does everything that can refuse a trial before any torque is commanded
-(:class:`~drivers.errors.TrialError` with the numbers and the fix): a coin outside the search
-interval, a policy needing more runout than the path has, a path the arm cannot reach, a
-path the torque limits cannot follow at the planned speed and acceleration. It also predicts
-the trial's total time with the planner's cost model, using the same Ruckig return limits and
-sensing offset as the controller.
+:func:`plan_trial` is the one function that turns configuration + robot + policy + coin into
+a trial's plan, for ``seeker trial``, ``seeker campaign`` and ``seeker plan``. It asks
+:func:`control.plans.plan_search` for the search (where a line and an area are told apart,
+once), checks it against the arm (one torque envelope along the path, the reach of every
+return) and places the coin on it. Everything that can refuse a trial before any torque is
+commanded raises :class:`~drivers.errors.TrialError` with the numbers and the fix: a coin
+outside the search interval or the rectangle, a policy needing more runout than the path
+has, a path the arm cannot reach, a path the torque limits cannot follow at the planned
+speed and acceleration. The prediction of the trial's total time uses the same return model
+and sensing offset as the controller. The coin-independent part is planned once per
+configuration and policy in a thread (the one plan cache).
 
 :func:`run_controller` brings the drives up (:mod:`control.bringup`), runs the cycle
 (:mod:`control.loop`) and always shuts the drives down again, whatever happens.
@@ -14,9 +19,9 @@ sensing offset as the controller.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
 
 import can
 import canopen
@@ -26,45 +31,30 @@ from control.actuator import Actuator, TorqueActuator
 from control.bringup import BringUp
 from control.computed_torque import ComputedTorque, EnvelopeReport, torque_envelope
 from control.loop import ControlLoop, LoopOutcome, Pacing
-from control.plans import (
-    RADIUS_OPTIMAL,
-    RUNOUT_SAMPLES,
-    LinePlan,
-    line_plan,
-    path_from_config,
-    return_limits,
-    search_profile,
-)
+from control.plans import Coin, SearchPlan, plan_search
 from control.reference import ReferenceStreamer
 from control.safety import SafetyLimits, SafetyMonitor
 from control.telemetry import LogLevel, NullSink, TelemetrySink
 from drivers.config import SeekerConfig
 from drivers.errors import TrialError
 from drivers.robot import Robot
-from planner.cost import total_time_s
-from planner.errors import PlanningError
 from planner.localize import CoinLocator
-from planner.path_returns import PathReturn, StraightReturn, StraightStreamer
+from planner.path_returns import StraightReturn, StraightStreamer
 from planner.paths import Path
 from planner.profiles import Profile
 from planner.returns import ReturnStreamer, RuckigReturn
 
-if TYPE_CHECKING:
-    from control.area_trial import AreaPlan
-
 __all__ = [
-    "RADIUS_OPTIMAL",
-    "RUNOUT_SAMPLES",
     "TrialPlan",
     "build_loop",
-    "path_box_m",
-    "path_from_config",
-    "prepare_trial",
-    "return_limits",
+    "plan_trial",
     "run_controller",
-    "search_profile",
     "torque_limits_nm",
 ]
+
+#: spacing of the points the torque envelope checks along a path [m] (at least 201 points)
+ENVELOPE_SPACING_M = 0.002
+ENVELOPE_MIN_SAMPLES = 201
 
 
 def torque_limits_nm(cfg: SeekerConfig) -> tuple[float, float]:
@@ -76,173 +66,152 @@ def torque_limits_nm(cfg: SeekerConfig) -> tuple[float, float]:
 
 @dataclass(frozen=True)
 class TrialPlan:
-    """A validated trial: profile, path, prediction and start configuration."""
+    """A validated trial: the search plan checked against the arm, the coin placed on it
+    (coin None: the coin-independent plan, the coin at the path start, no prediction)."""
 
-    policy: str
+    #: what is searched: a LinePlan or an AreaPlan (control.plans.plan_search decided)
+    search: SearchPlan
+    coin: Coin
+    #: path coordinate of the coin (an area plan: its predicted first detection) [m]
     coin_s_m: float
     coin_xy_m: tuple[float, float]
-    profile: Profile
-    path: Path
-    returns: RuckigReturn
     predicted_total_time_s: float
     predicted_detect_time_s: float
-    runout_m: float
     envelope: EnvelopeReport
     start_q_rad: tuple[float, float]
-    #: area search (control.area_trial): the 2-D coin estimator and the straight return
-    locator: CoinLocator | None = None
-    straight: StraightReturn | None = None
-    #: curved path, coin on the path: along-path or straight return, whichever is faster
-    chooser: PathReturn | None = None
-    #: what was planned: a LinePlan (coin at a path coordinate) or an AreaPlan (coin in a
-    #: rectangle); None only for plans built by hand
-    search: LinePlan | AreaPlan | None = None
-    #: box (x_min, y_min, x_max, y_max) [m] of everything planned: the path and, for an
-    #: area plan, every possible return; the workspace limit is this plus the margin
-    motion_box_m: tuple[float, float, float, float] | None = None
 
     @property
-    def is_area(self) -> bool:
-        """True for a trial with the coin anywhere in an area (an AreaPlan)."""
-        from control.area_trial import AreaPlan
+    def policy(self) -> str:
+        return self.search.policy
 
-        return isinstance(self.search, AreaPlan)
+    @property
+    def profile(self) -> Profile:
+        return self.search.profile
+
+    @property
+    def path(self) -> Path:
+        return self.search.path
+
+    @property
+    def returns(self) -> RuckigReturn:
+        return self.search.returns
+
+    @property
+    def runout_m(self) -> float:
+        return self.search.runout_m
+
+    @property
+    def locator(self) -> CoinLocator | None:
+        """The 2-D coin estimator of an area search (None: the estimate lies on the path)."""
+        return self.search.locator
+
+    @property
+    def straight(self) -> StraightReturn | None:
+        """The straight two-axis return of an area search (None: back along the path)."""
+        return self.search.straight
 
     def workspace_box_m(self) -> tuple[float, float, float, float]:
-        """The box the workspace limit is drawn around (the margin is added by safety)."""
-        return self.motion_box_m if self.motion_box_m is not None else path_box_m(self.path)
+        """The box the workspace limit is drawn around (the margin is added by safety): the
+        path and, for an area plan, every possible return."""
+        return self.search.motion_box_m
+
+    def with_coin(self, coin: Coin) -> TrialPlan:
+        """This plan with ``coin`` placed on it (TrialError when the plan cannot take it)."""
+        if coin is None:
+            return replace(self, coin=None)
+        if not isinstance(coin, self.search.coin_type):
+            raise TrialError(
+                f"a coin {coin.text} does not fit a search on the {self.search.kind.value} "
+                f"(it takes a {self.search.coin_type.__name__}): on the line pass --coin S, "
+                "on a raster --coin-xy X,Y"
+            )
+        placed = self.search.place(coin)  # type: ignore[arg-type]  # checked just above
+        return replace(
+            self,
+            coin=coin,
+            coin_s_m=placed.coin_s_m,
+            coin_xy_m=placed.coin_xy_m,
+            predicted_total_time_s=placed.predicted_total_time_s,
+            predicted_detect_time_s=placed.predicted_detect_time_s,
+        )
 
 
-def under_sensor_at_start(
-    cfg: SeekerConfig, profile: Profile, ret: RuckigReturn, coin_s_m: float
-) -> tuple[float, float] | None:
-    """(total, detect) time [s] predicted for a coin under the sensor at the start (within
-    the sensing radius of s = 0), which the controller locates by the falling edge (coin +
-    radius + hysteresis) and then returns to; None for a coin the rising edge finds."""
-    radius = cfg.control.detect_offset_m
-    if coin_s_m >= radius:
-        return None
-    s_off = coin_s_m + radius + cfg.sensor.hysteresis_m
-    t_off = profile.time_at_position(s_off)
-    if not math.isfinite(t_off):
-        return None
-    s, v, a = profile.state_at(t_off)
-    return t_off + ret.time_s(s, v, a, coin_s_m), t_off
+def plan_trial(cfg: SeekerConfig, robot: Robot, policy: str, coin: Coin) -> TrialPlan:
+    """The trial of ``policy`` with ``coin`` on the configuration's search: the one plan path.
 
-
-def _predictions(
-    cfg: SeekerConfig, profile: Profile, ret: RuckigReturn, coin_s_m: float, total_s: float
-) -> tuple[float, float]:
-    """(total, detect) time [s] of the trial: the cost model's total and the rising edge's
-    time, or for a coin under the sensor at the start the falling edge's."""
-    under = under_sensor_at_start(cfg, profile, ret, coin_s_m)
-    if under is not None:
-        return under
-    detect_at = coin_s_m - cfg.control.detect_offset_m
-    return total_s, profile.time_at_position(detect_at) if detect_at > 0 else 0.0
-
-
-def prepare_trial(cfg: SeekerConfig, robot: Robot, policy: str, coin_s_m: float) -> TrialPlan:
-    """Validate and plan a trial of ``policy`` with the coin at path coordinate coin_s_m [m]:
-    :func:`plan_line_search` (the coin-independent part) with :func:`place_coin`.
-
-    Raises TrialError (or ConfigError for a bad configuration value) before anything moves.
+    The coin-independent part (:func:`control.plans.plan_search`, the torque envelope, the
+    reach of the returns, the start pose) is planned once per configuration and policy in
+    this thread (``robot`` is the configuration's arm, ``load_robot(cfg)``) and the coin is
+    placed on it for each trial. Raises TrialError (or ConfigError for a bad configuration
+    value or option) before anything moves.
     """
-    check_coin(cfg, coin_s_m)
-    return place_coin(cfg, plan_line_search(cfg, robot, policy), coin_s_m)
+    cache: dict[tuple[str, str], TrialPlan] = _PLANS.__dict__.setdefault("plans", {})
+    key = (repr(cfg), policy)
+    base = cache.get(key)
+    if base is None:
+        base = _plan_unplaced(cfg, robot, plan_search(cfg, policy))
+        if len(cache) > 16:
+            cache.clear()
+        cache[key] = base
+    return base.with_coin(coin)
 
 
-def check_coin(cfg: SeekerConfig, coin_s_m: float) -> None:
-    """TrialError unless a line trial can have its coin at path coordinate coin_s_m [m]."""
-    L = cfg.path.search_length_m
-    if not (math.isfinite(coin_s_m) and 0.0 <= coin_s_m <= L):
-        raise TrialError(
-            f"coin at s = {coin_s_m!r} m is outside the search interval [0, {L:g}] m "
-            "(path.search_length_m): pass --coin between 0 and the search length"
-        )
-    if cfg.path.kind != "line":
-        raise TrialError(
-            f"path.kind {cfg.path.kind!r}: a coin at a path coordinate needs the line; place the "
-            "coin at a point instead (seeker trial --path raster --coin-xy X,Y)"
-        )
+#: coin-independent trial plans by (configuration, policy), per thread (a plan's path and
+#: return model are used by one trial at a time): a worker process plans each policy once
+_PLANS = threading.local()
 
 
-def plan_line_search(cfg: SeekerConfig, robot: Robot, policy: str) -> TrialPlan:
-    """The part of a line trial's plan that does not depend on the coin: profile, returns,
-    runout, the torque envelope along the path and the start pose (the coin at s = 0 until
-    :func:`place_coin` puts it where it is). A campaign worker plans it once per policy."""
-    lp = line_plan(cfg, policy)
-    path, profile = lp.path, lp.profile
+def _plan_unplaced(cfg: SeekerConfig, robot: Robot, search: SearchPlan) -> TrialPlan:
+    """``search`` checked against the arm, the coin not placed yet (at the path start)."""
     elbow = cfg.arm.elbow_sign
+    envelope = path_envelope(cfg, robot, search)
+    search.check_reach(robot, elbow)
+    p, t, k = np.zeros(2), np.zeros(2), np.zeros(2)
+    search.path.eval(0.0, p, t, k)
+    x0, y0 = float(p[0]), float(p[1])
+    return TrialPlan(
+        search=search,
+        coin=None,
+        coin_s_m=0.0,
+        coin_xy_m=(x0, y0),
+        predicted_total_time_s=math.nan,
+        predicted_detect_time_s=math.nan,
+        envelope=envelope,
+        start_q_rad=robot.ik(x0, y0, elbow),
+    )
+
+
+def path_envelope(cfg: SeekerConfig, robot: Robot, search: SearchPlan) -> EnvelopeReport:
+    """The torque envelope of the search (:func:`control.computed_torque.torque_envelope`):
+    every point of the path at the profile's peak speed (the centripetal term scaled by the
+    plan to the speed it allows there) and the larger of the search and return
+    accelerations, every ENVELOPE_SPACING_M; TrialError when the arm cannot follow it."""
+    path = search.path
+    elbow = cfg.arm.elbow_sign
+    pa, ta, ka = np.zeros(2), np.zeros(2), np.zeros(2)
 
     def ik(x: float, y: float) -> tuple[float, float]:
         return robot.ik(x, y, elbow)
 
-    pa, ta, ka = np.zeros(2), np.zeros(2), np.zeros(2)
-
     def sample(s: float) -> tuple[float, float, float, float, float, float]:
         path.eval(s, pa, ta, ka)
-        return float(pa[0]), float(pa[1]), float(ta[0]), float(ta[1]), float(ka[0]), float(ka[1])
+        f = search.centripetal_scale(s)
+        return (
+            float(pa[0]), float(pa[1]), float(ta[0]), float(ta[1]), float(ka[0]) * f, float(ka[1]) * f
+        )
 
-    envelope = torque_envelope(
+    return torque_envelope(
         robot.model,
         robot.tool_frame_id,
         ik,
         sample,
         path.length_m,
-        profile.peak_speed_mps,
+        max(search.profile.peak_speed_mps, 1e-9),
         max(cfg.path.accel_mps2, cfg.ret.accel_mps2),
         torque_limits_nm(cfg),
         cfg.arm.max_joint_speed_rad_s,
         fraction=cfg.control.envelope_fraction,
-    )
-    x0, y0 = sample(0.0)[:2]
-    return TrialPlan(
-        policy=lp.policy,
-        coin_s_m=0.0,
-        coin_xy_m=(x0, y0),
-        profile=profile,
-        path=path,
-        returns=lp.returns,
-        predicted_total_time_s=math.nan,
-        predicted_detect_time_s=math.nan,
-        runout_m=lp.runout_m,
-        envelope=envelope,
-        start_q_rad=ik(x0, y0),
-        search=lp,
-        motion_box_m=path_box_m(path),
-    )
-
-
-def place_coin(cfg: SeekerConfig, base: TrialPlan, coin_s_m: float) -> TrialPlan:
-    """``base`` (from :func:`plan_line_search`) with the coin at coin_s_m [m]: its position
-    and the predicted total and detection times (TrialError when they cannot be planned)."""
-    assert isinstance(base.search, LinePlan)
-    profile, ret = base.profile, base.returns
-    try:
-        total = total_time_s(profile, coin_s_m, ret, base.search.offset_m)
-    except PlanningError as exc:
-        raise TrialError(f"cannot plan the trial: {exc}") from None
-    p, t, k = np.zeros(2), np.zeros(2), np.zeros(2)
-    base.path.eval(coin_s_m, p, t, k)
-    predicted, detect_time = _predictions(cfg, profile, ret, coin_s_m, total)
-    return replace(
-        base,
-        coin_s_m=float(coin_s_m),
-        coin_xy_m=(float(p[0]), float(p[1])),
-        predicted_total_time_s=predicted,
-        predicted_detect_time_s=detect_time,
-    )
-
-
-def path_box_m(path: Path) -> tuple[float, float, float, float]:
-    """Bounding box (x_min, y_min, x_max, y_max) [m] of the path."""
-    pts = path.points_m(201)
-    return (
-        float(pts[:, 0].min()),
-        float(pts[:, 1].min()),
-        float(pts[:, 0].max()),
-        float(pts[:, 1].max()),
+        samples=max(ENVELOPE_MIN_SAMPLES, math.ceil(path.length_m / ENVELOPE_SPACING_M)),
     )
 
 
@@ -266,7 +235,6 @@ def build_loop(
         cfg.control.detect_offset_m,
         straight=StraightStreamer(tp.straight, period_s) if tp.straight is not None else None,
         locator=tp.locator,
-        chooser=tp.chooser,
     )
     ct = ComputedTorque(
         robot.model,

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from control.reference import Phase, ReferenceStreamer
-from control.trial import RADIUS_OPTIMAL, return_limits, search_profile
+from control.plans import RADIUS_OPTIMAL, return_limits, search_profile
 from drivers.config import SeekerConfig
 from planner.cost import expected_time_s
 from planner.localize import DetectionGeometry

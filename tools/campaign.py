@@ -38,6 +38,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from control.plans import CoinInPlane, CoinOnPath
 from drivers.config import SeekerConfig, load_config
 from drivers.errors import ConfigError, SeekerError
 from tools import campaign_store as store
@@ -95,6 +96,13 @@ class TrialSpec:
     wire: bool = False
 
     @property
+    def coin(self) -> CoinOnPath | CoinInPlane:
+        """The trial's typed coin (control.plans)."""
+        if self.coin_xy_m is not None:
+            return CoinInPlane(*self.coin_xy_m)
+        return CoinOnPath(self.coin_s_m)
+
+    @property
     def trial_id(self) -> str:
         return f"{self.policy}/t{self.target_index:03d}_r{self.repeat:02d}"
 
@@ -139,7 +147,7 @@ def run_real_trial(spec: TrialSpec) -> dict[str, Any]:
     cfg = _config_of(spec)
     req = TrialRequest(
         policy=spec.policy,
-        coin_s_m=spec.coin_s_m,
+        coin=spec.coin,
         pace=Pacing.LOCKSTEP,
         config=cfg,
         bus=None,
@@ -148,11 +156,6 @@ def run_real_trial(spec: TrialSpec) -> dict[str, Any]:
         seed=spec.seed,
         twin=not spec.wire,
     )
-    if spec.coin_xy_m is not None:
-        from tools.raster_trial import run_area_trial
-
-        result = run_area_trial(req, spec.coin_xy_m, config_path=spec.config_path)
-        return {**result.to_json_dict(), "coin_xy_m": list(spec.coin_xy_m)}
     return dict(run_trial(req, config_path=spec.config_path).to_json_dict())
 
 
@@ -172,7 +175,7 @@ def make_targets(n: int, length_m: float, seed: int, grid: bool) -> list[float]:
 def parse_policies(text: str) -> tuple[str, ...]:
     """Comma-separated policy names: planner.policies.Policy, or radius-optimal (the planner's
     optimum for the sensing radius and the Ruckig return, control.trial.RADIUS_OPTIMAL)."""
-    from control.trial import RADIUS_OPTIMAL
+    from control.plans import RADIUS_OPTIMAL
     from planner.policies import Policy
 
     names = tuple(p.strip() for p in text.split(",") if p.strip())
@@ -239,7 +242,7 @@ def plan_campaign(
         raise ConfigError("--repeats", repeats, "at least 1 repeat per target")
     config_file = str(Path(config_path).resolve()) if config_path else None
     if (path_kind or cfg.path.kind) == "raster":
-        from control.area_trial import random_coins_m
+        from control.plans import random_coins_m
 
         if tuple(policies) != ("optimal",):
             raise ConfigError(
@@ -502,7 +505,7 @@ def load_plan(out_dir: str | Path) -> CampaignPlan:
 def model_for(cfg: SeekerConfig) -> tuple[Any, float]:
     """(return model, detection offset [m]) of the controller's own prediction
     (control.trial: the Ruckig return limits of cfg.ret, cfg.control.detect_offset_m)."""
-    from control.trial import return_limits
+    from control.plans import return_limits
 
     return return_limits(cfg), cfg.control.detect_offset_m
 
@@ -541,7 +544,7 @@ def summarise(
         from tools.raster_report import summarise_area
 
         return summarise_area(rows, plan, cfg)
-    from control.trial import search_profile
+    from control.plans import search_profile
     from planner.cost import expected_time_s, total_times_s
 
     ret, radius = model_for(cfg)

@@ -128,24 +128,25 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     import sys
+    from dataclasses import replace
 
-    from control.plans import line_plan, search_kind
+    from control.plans import plan_search, search_kind
     from drivers.config import load_config
     from tools.campaign import parse_executor, parse_policies, plan_campaign, run_campaign
 
     parse_executor(args.executor)
     run_fn = _live_run_fn(args)
     cfg = load_config(args.config)
-    raster = search_kind(cfg, args.path) == "raster"  # --path line on a raster file: refused
-    default = "optimal" if raster else "optimal,bang-bang,certainty-equivalence"
-    policies = parse_policies(args.policies or default)
+    kind = search_kind(cfg, args.path)  # --path line on a raster file: refused
     path_kind = args.path if args.path and args.path != cfg.path.kind else ""
-    if not raster:  # every policy's plan, refused here rather than in every trial
-        for policy in policies:
-            line_plan(cfg, policy)
+    searched = replace(cfg, path=replace(cfg.path, kind=kind))
+    first = plan_search(searched, "optimal")  # what the file's search is
+    policies = parse_policies(args.policies or ",".join(first.compared_policies))
     plan = plan_campaign(
         policies, args.targets, args.repeats, args.seed, args.grid, cfg, args.config, path_kind
     )
+    for policy in policies[1:] if policies[0] == "optimal" else policies:
+        plan_search(searched, policy)  # every policy's plan, refused here, not in every trial
     outcome = run_campaign(
         plan,
         args.out,

@@ -12,7 +12,13 @@ import argparse
 import json
 import math
 
+from typing import TYPE_CHECKING
+
 from tools import argtypes as at
+
+if TYPE_CHECKING:
+    from control.plans import Coin, SearchPlan
+    from control.trial import TrialPlan
 
 HELP = "run one search trial: bring-up, optimal search, Ruckig return, safety (1 kHz)"
 
@@ -71,12 +77,38 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "(default: --config); not with bus options",
     )
     add_bus_arguments(parser)
-    from tools.raster_trial import add_area_arguments  # --path raster, --coin-xy (issue 7)
-
-    add_area_arguments(parser)
+    _area_arguments(parser)
 
 
-def _text(d: dict[str, object]) -> str:
+def _area_arguments(parser: argparse.ArgumentParser) -> None:
+    """``seeker trial`` options of the area search (issue 7)."""
+    g = parser.add_argument_group("raster (area) search")
+    g.add_argument(
+        "--path",
+        choices=("line", "raster"),
+        default=None,
+        help="search path (default: path.kind of the configuration; raster: the rectangle of "
+        "path.raster_origin_m/raster_size_m)",
+    )
+    g.add_argument(
+        "--coin-xy",
+        type=at.point("a point X,Y in m", "0.01,0.41"),
+        default=None,
+        metavar="X,Y",
+        help="raster: coin [m]",
+    )
+    g.add_argument(
+        "--coin-seed",
+        type=at.int_in(0, example="3"),
+        default=None,
+        metavar="N",
+        help="raster: coin uniform over the rectangle from this seed (default without --coin-xy)",
+    )
+
+
+def _text(d: dict[str, object], tp: TrialPlan) -> str:
+    """The one text result of a trial (line or area: the plan adds its own line)."""
+
     def f(key: str, unit: str = "", scale: float = 1.0, digits: int = 4) -> str:
         v = d.get(key)
         if v is None:
@@ -85,12 +117,15 @@ def _text(d: dict[str, object]) -> str:
             return f"{v * scale:.{digits}f}{unit}"
         return f"{v}{unit}"
 
-    trial = f"trial    {d['policy']} coin at {f('coin_s_m', ' m')} ({d['pace']})"
+    coin = tp.coin.text if tp.coin is not None else "not placed"
+    trial = f"trial    {d['policy']} on the {tp.search.kind.value}, coin {coin} ({d['pace']})"
     result = f"result   {d['stop_reason']}: {d['stop_message']}"
     cycles = (
         f"cycles   {d['cycles']}  deadline misses {d['deadline_misses']}  compute median "
         f"{f('compute_median_us', ' µs', 1, 1)} p99 {f('compute_p99_us', ' µs', 1, 1)}"
     )
+    plan_line = tp.search.summary_text()
+    plan = [f"{tp.search.kind.value:<8} {plan_line}"] if plan_line else []
     if d.get("dry_run"):
         return "\n".join(
             [
@@ -101,6 +136,7 @@ def _text(d: dict[str, object]) -> str:
                 f"arm      did not move: no search, no tracking (the reference ran up to "
                 f"{f('max_tracking_error_m', ' mm', 1000, 2)} from it)",
                 cycles,
+                *plan,
             ]
         )
     lines = [
@@ -111,6 +147,7 @@ def _text(d: dict[str, object]) -> str:
         f"error    final {f('final_error_m', ' mm', 1000, 2)}  max tracking "
         f"{f('max_tracking_error_m', ' mm', 1000, 2)}",
         cycles,
+        *plan,
     ]
     return "\n".join(lines)
 
@@ -134,55 +171,37 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     import sys
+    from dataclasses import replace
 
     from control.loop import Pacing
+    from control.plans import search_kind
+    from control.trial import plan_trial
+    from drivers.config import validate
     from drivers.errors import ConfigError
+    from drivers.robot import load_robot
     from tools.busopts import config_from_args, trial_bus
-    from tools.raster_trial import dispatch
     from tools.trial_runner import TrialRequest, run_trial
 
-    if args.sim_config is not None and (args.path or config_from_args(args).path.kind) != "line":
+    cfg = config_from_args(args)
+    kind = search_kind(cfg, args.path)  # --path line on a raster file: refused
+    if args.sim_config is not None and kind != "line":
         raise ConfigError("--sim-config", args.sim_config, "only for a trial on the line path")
-    if args.twin and trial_bus(args, config_from_args(args)) is not None:
+    bus = trial_bus(args, cfg)
+    if args.twin and bus is not None:
         raise ConfigError(
             "--twin", True, "the embedded simulator only: drop the bus options (-i/--port ...)"
         )
-    area_code = dispatch(args)  # a raster trial runs there; None: the line trial below
-    if area_code is not None:
-        return area_code
-    if not math.isfinite(args.coin):
-        raise ConfigError("--coin", args.coin, "a finite position in m along the path")
-    cfg = config_from_args(args)
-    pace = Pacing(args.pace or cfg.control.pace)
-    bus = trial_bus(args, cfg)
-
-    def prompt(text: str) -> None:
-        """The operator's confirmation (real hardware): Enter on stdin. Ctrl-C aborts (the
-        controller's controlled-stop handler is not in force yet); an empty stdin (not a
-        terminal, nothing piped) is one line and exit 2, with nothing enabled."""
-        import signal
-
-        from drivers.errors import TrialError
-
-        print(text, file=sys.stderr, flush=True)
-        old = signal.signal(signal.SIGINT, signal.default_int_handler)
-        try:
-            input()
-        except EOFError:
-            raise TrialError(
-                "no operator confirmation: stdin ended before Enter was pressed (run seeker "
-                "trial from a terminal, or pipe a newline once the coin is placed); nothing "
-                "was enabled"
-            ) from None
-        finally:
-            signal.signal(signal.SIGINT, old)
-
     if args.out and not args.out.endswith(".mcap"):
         raise ConfigError("--out", args.out, "a file name ending in .mcap")
+    if args.coin_xy is not None and args.coin_seed is not None:
+        raise ConfigError("--coin-seed", args.coin_seed, "not with --coin-xy (it draws the coin)")
+    cfg = replace(cfg, path=replace(cfg.path, kind=kind))
+    # the search of this configuration (cached: the trial below runs this plan)
+    search = plan_trial(validate(cfg), load_robot(cfg), args.policy, None).search
     req = TrialRequest(
         policy=args.policy,
-        coin_s_m=args.coin,
-        pace=pace,
+        coin=_coin(args, search),
+        pace=Pacing(args.pace or cfg.control.pace),
         config=cfg,
         bus=bus,
         out_path=args.out,
@@ -191,11 +210,65 @@ def _run(args: argparse.Namespace) -> int:
         sim_config_path=args.sim_config,
         twin=args.twin,
     )
-    result = run_trial(req, config_path=args.config, prompt=prompt)
-    d = result.to_json_dict()
-    print(json.dumps(d) if args.json else _text(d))
+    result = run_trial(req, config_path=args.config, prompt=operator_prompt)
+    assert result.plan is not None
+    d = {**result.to_json_dict(), **search.report_fields()}
+    print(json.dumps(d) if args.json else _text(d, result.plan))
     if not result.stop_reason.completed:
         print(f"seeker trial: {result.stop_message}", file=sys.stderr)
     if result.recording_error:
         print(f"seeker trial: recording failed: {result.recording_error}", file=sys.stderr)
     return result.exit_code
+
+
+#: the options that place each kind of coin (by its class in control.plans), what they are
+#: called, and how to place that kind of coin
+_COIN_OPTIONS = {
+    "CoinOnPath": (("--coin",), "a line-path option", "on the line use --coin S"),
+    "CoinInPlane": (("--coin-xy", "--coin-seed"), "a raster option", "on a raster use --coin-xy X,Y"),
+}
+
+
+def _coin(args: argparse.Namespace, search: SearchPlan) -> Coin:
+    """The coin of the options, of the kind the search takes (ConfigError naming an option
+    for the other kind); none given: the search's default (the line: the middle of the
+    interval; a raster: drawn from --coin-seed, else --seed)."""
+    from control.plans import CoinInPlane, CoinOnPath
+    from drivers.errors import ConfigError
+
+    takes = search.coin_type.__name__
+    for name, (options, what, _) in _COIN_OPTIONS.items():
+        for option in options if name != takes else ():
+            value = getattr(args, option.removeprefix("--").replace("-", "_"))
+            if value is not None:
+                raise ConfigError(option, value, f"{what}; {_COIN_OPTIONS[takes][2]}")
+    if args.coin is not None:
+        if not math.isfinite(args.coin):
+            raise ConfigError("--coin", args.coin, "a finite position in m along the path")
+        return CoinOnPath(args.coin)
+    if args.coin_xy is not None:
+        return CoinInPlane(*args.coin_xy)
+    return search.default_coin(args.coin_seed if args.coin_seed is not None else args.seed)
+
+
+def operator_prompt(text: str) -> None:
+    """The operator's confirmation (real hardware), for every trial: Enter on stdin. Ctrl-C
+    aborts (the controller's controlled-stop handler is not in force yet); an empty stdin (not
+    a terminal, nothing piped) is one line and exit 2, with nothing enabled."""
+    import signal
+    import sys
+
+    from drivers.errors import TrialError
+
+    print(text, file=sys.stderr, flush=True)
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        input()
+    except EOFError:
+        raise TrialError(
+            "no operator confirmation: stdin ended before Enter was pressed (run seeker "
+            "trial from a terminal, or pipe a newline once the coin is placed); nothing "
+            "was enabled"
+        ) from None
+    finally:
+        signal.signal(signal.SIGINT, old)

@@ -162,7 +162,7 @@ class SimLiveView:
         address: str,
         rate_hz: float = 50.0,
     ) -> None:
-        from control.trial import path_from_config
+        from control.plans import path_from_config
         from tools.arm_frames import ArmFrames
 
         self._sim = simulator

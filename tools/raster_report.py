@@ -21,8 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from control.area_trial import AreaPlan, plan_area, predicted_times_s, random_coins_m
+from control.plans import AreaPlan, random_coins_m
+from control.trial import plan_trial
 from drivers.config import SeekerConfig
+from drivers.robot import load_robot
 from planner.cost import expected_time_s
 from planner.optimizer import optimize
 from planner.profiles import Profile
@@ -53,6 +55,13 @@ class ProfileComparison:
         return 1.0 - self.mc_optimal_s / self.mc_naive_s
 
 
+def plan_area(cfg: SeekerConfig) -> AreaPlan:
+    """The area plan a raster campaign's trials ran (control.trial.plan_trial's, cached)."""
+    search = plan_trial(cfg, load_robot(cfg), "optimal", None).search
+    assert isinstance(search, AreaPlan), "a raster campaign's configuration plans an area"
+    return search
+
+
 def naive_profile(ap: AreaPlan, cfg: SeekerConfig) -> Profile:
     """The straight-line optimum slowed to the path's lowest speed limit everywhere."""
     return optimize(
@@ -66,7 +75,7 @@ def naive_profile(ap: AreaPlan, cfg: SeekerConfig) -> Profile:
 
 
 def _mc_mean_s(ap: AreaPlan, coins: list[tuple[float, float]]) -> float:
-    totals = [predicted_times_s(ap, c)[2] for c in coins]
+    totals = [ap.predicted_times_s(c)[2] for c in coins]
     return float(np.mean(totals))
 
 

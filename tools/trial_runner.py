@@ -1,7 +1,7 @@
 """One complete trial: simulator (when none is given), coin placement, controller, result.
 
 :func:`run_trial` composes the layers: it validates and plans the trial
-(:func:`control.trial.prepare_trial`, refusing bad input before anything moves), starts the
+(:func:`control.trial.plan_trial`, refusing bad input before anything moves), starts the
 embedded simulator in a subprocess on a free port when the request names no bus, places the
 coin and resets the arm to the path start through the simulation-control node (or asks the
 operator on real hardware, ``sim_control.node_id = 0``), records to MCAP when asked, runs the
@@ -25,7 +25,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,18 +36,13 @@ from control.actuator import actuator_for
 from control.loop import LoopOutcome, Pacing
 from control.safety import StopReason, judge_final_error
 from control.telemetry import LogLevel, TelemetrySink
-from control.trial import (
-    TrialPlan,
-    check_coin,
-    place_coin,
-    plan_line_search,
-    run_controller,
-)
+from control.plans import Coin
+from control.trial import TrialPlan, plan_trial, run_controller
 from drivers.bus import BusSpec, open_bus, socketcand_spec
 from drivers.cia301 import connect_network, release_network, resume_network
 from drivers.config import SeekerConfig, load_config, validate
 from drivers.errors import BusError, ConfigError, DeviceError
-from drivers.robot import Robot, load_robot
+from drivers.robot import load_robot
 from sim.simulator import FrameLoss
 
 #: how long the embedded simulator may take to print its ready line [s]
@@ -68,9 +63,9 @@ class TrialRequest:
     sim_config_path: the embedded simulator's own TOML configuration (what the simulated
     hardware is: other identities, encoders, node ids); None = the trial's configuration
     file. Only with the embedded simulator (bus None).
-    coin_xy_m: an area (raster) trial with the coin at this point (x, y) [m]
-    (:func:`control.area_trial.prepare_area_trial`); policy and coin_s_m are then ignored and
-    the result's coin_s_m is the predicted detection arc length. None: a line trial.
+    coin: where the coin is (:class:`control.plans.CoinOnPath` on a line,
+    :class:`control.plans.CoinInPlane` on a raster, whichever the configuration's search
+    takes; an area trial's result has coin_s_m = its predicted detection arc length).
     twin: with no bus, run the simulator in this process and thread (:mod:`tools.twin`)
     instead of a ``seeker sim`` subprocess over socketcand: the same frames and result,
     several times faster, no process started. frame_loss: a seeded frame-loss fault of the
@@ -78,7 +73,7 @@ class TrialRequest:
     """
 
     policy: str
-    coin_s_m: float
+    coin: Coin
     pace: Pacing = Pacing.LOCKSTEP
     config: SeekerConfig = field(default_factory=SeekerConfig)
     bus: BusSpec | None = None
@@ -87,7 +82,6 @@ class TrialRequest:
     seed: int = 0
     sim_args: tuple[str, ...] = ()
     sim_config_path: str | None = None
-    coin_xy_m: tuple[float, float] | None = None
     twin: bool = False
     frame_loss: FrameLoss | None = None
 
@@ -118,7 +112,11 @@ class TrialResult:
     recorder_dropped: int = 0
     #: "<file>: <error>" when writing the MCAP file failed (e.g. a full disk), else None
     recording_error: str | None = None
+    #: the plan's own fields of the result (an area plan: the coin's point)
+    plan_fields: dict[str, Any] = field(default_factory=dict)
     outcome: LoopOutcome | None = field(default=None, repr=False, compare=False)
+    #: what was run (the result printer asks it about the search)
+    plan: TrialPlan | None = field(default=None, repr=False, compare=False)
 
     @property
     def exit_code(self) -> int:
@@ -152,6 +150,7 @@ class TrialResult:
             "recording_error": self.recording_error,
             "rt_features": list(self.rt_features),
             **{k: round(v, 3) for k, v in self.stats_us.items()},
+            **self.plan_fields,
         }
 
 
@@ -343,62 +342,22 @@ class TeeSink:
         self.b.summary(ts_ns, result)
 
 
-#: spacing of the path points an area trial records for the 3D scene [m]
-SCENE_POINT_SPACING_M = 0.002
-
-
 def trial_meta(cfg: SeekerConfig, tp: TrialPlan, req: TrialRequest) -> dict[str, Any]:
-    """The recorder's metadata of a trial; an area trial (tp.is_area) records its raster
-    densely enough to show every pass and switch-back in Foxglove's 3D panel."""
+    """The recorder's metadata of a trial (with what the plan shows of itself: an area plan
+    its raster densely enough to show every pass and switch-back in Foxglove's 3D panel)."""
     meta: dict[str, Any] = {
         "policy": tp.policy,
         "coin_s_m": tp.coin_s_m,
         "coin_xy_m": list(tp.coin_xy_m),
-        "path_points_m": tp.path.points_m(101).tolist(),
+        "path_points_m": [],
         "sensing_radius_m": cfg.sensor.sensing_radius_m,
         "pace": req.pace.value,
         "dry_run": req.dry_run,
         "predicted_total_time_s": tp.predicted_total_time_s,
         "profile": tp.profile.to_dict(),
     }
-    if tp.is_area:
-        n = max(101, int(tp.path.length_m / SCENE_POINT_SPACING_M) + 1)
-        meta["path_points_m"] = tp.path.points_m(n).tolist()
-        meta["path_kind"] = cfg.path.kind
-        meta["locate_error_bound_m"] = tp.locator.worst_error_m if tp.locator else 0.0
+    meta.update(tp.search.recording_meta())
     return meta
-
-
-#: plans by (configuration, policy), per thread (a plan's path and return model are used
-#: by one trial at a time): a worker process plans each policy once
-_PLANS = threading.local()
-
-
-def plan_line_trial(cfg: SeekerConfig, robot: Robot, policy: str, coin_s_m: float) -> TrialPlan:
-    """control.trial.prepare_trial, with the coin-independent part
-    (:func:`control.trial.plan_line_search`: profile, runout, torque envelope, ~30 ms)
-    planned once per configuration and policy in this thread, and the coin placed on it
-    for each trial (tests/test_twin_workers.py checks they agree)."""
-    check_coin(cfg, coin_s_m)
-    cache: dict[tuple[str, str], TrialPlan] = _PLANS.__dict__.setdefault("plans", {})
-    key = (repr(cfg), policy)
-    base = cache.get(key)
-    if base is None:
-        base = plan_line_search(cfg, robot, policy)
-        if len(cache) > 16:
-            cache.clear()
-        cache[key] = base
-    return place_coin(cfg, base, coin_s_m)
-
-
-def _plan(cfg: SeekerConfig, robot: Robot, req: TrialRequest) -> tuple[TrialPlan, TrialRequest]:
-    """The trial's plan, and the request with the area trial's policy and coin_s_m filled in."""
-    if req.coin_xy_m is None:
-        return plan_line_trial(cfg, robot, req.policy, req.coin_s_m), req
-    from control.area_trial import prepare_area_trial
-
-    tp = prepare_area_trial(cfg, robot, req.coin_xy_m)
-    return tp, replace(req, coin_s_m=tp.coin_s_m, policy=tp.policy)
 
 
 def run_trial(
@@ -410,14 +369,13 @@ def run_trial(
 ) -> TrialResult:
     """Run one trial (see the module docstring). Raises TrialError/ConfigError for bad input
     before anything moves, BusError/DeviceError when the bus or a device fails bring-up.
-    ``sink``: an extra telemetry sink (tests, live views); with --out both receive it all.
-    A request with coin_xy_m runs the area (raster) trial with the coin at that point."""
+    ``sink``: an extra telemetry sink (tests, live views); with --out both receive it all."""
     cfg = validate(req.config)
     sim_cfg, sim_config_path = cfg, config_path
     if req.sim_config_path is not None:
         sim_cfg, sim_config_path = _sim_config(req), req.sim_config_path
     robot = load_robot(cfg)
-    tp, req = _plan(cfg, robot, req)
+    tp = plan_trial(cfg, robot, req.policy, req.coin)
     with contextlib.ExitStack() as stack:
         bus = _open_trial_bus(stack, req, sim_cfg, sim_config_path)
         network = connect_network(bus)  # the notifier's cycle by the kind of bus
@@ -470,8 +428,6 @@ def run_trial(
         result = _result(cfg, tp, req, outcome, final_error)
         if recorder is not None:
             summary = result.to_json_dict()
-            if tp.is_area:
-                summary["coin_xy_m"] = list(tp.coin_xy_m)
             recorder.summary(outcome.cycles * cfg.control.period_ns, summary)
             stats = recorder.close()  # finalise now: a write error belongs to the result
             result.recorder_dropped = int(stats.dropped)
@@ -568,5 +524,7 @@ def _result(
         stats_us=o.stats_us(),
         rt_features=o.rt_features,
         dry_run=req.dry_run,
+        plan_fields=tp.search.result_fields(tp.coin_xy_m),
         outcome=o,
+        plan=tp,
     )
