@@ -14,7 +14,7 @@ import math
 
 from typing import TYPE_CHECKING
 
-from tools import argtypes as at
+from tools.cli import argtypes as at
 
 if TYPE_CHECKING:
     from control.plans import Coin, SearchPlan
@@ -24,7 +24,7 @@ HELP = "run one search trial: bring-up, optimal search, Ruckig return, safety (1
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from tools.busopts import add_bus_arguments
+    from tools.cli.busopts import add_bus_arguments
 
     parser.add_argument(
         "--policy",
@@ -157,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
         return _run(args)
     import sys
 
-    from tools.live import serving
+    from tools.foxglove.live import serving
 
     with serving(args.live) as live:
         print(
@@ -179,8 +179,8 @@ def _run(args: argparse.Namespace) -> int:
     from drivers.config import validate
     from drivers.errors import ConfigError
     from drivers.robot import load_robot
-    from tools.busopts import config_from_args, trial_bus
-    from tools.trial_runner import TrialRequest, run_trial
+    from tools.cli.busopts import config_from_args, trial_bus
+    from tools.trial.runner import TrialRequest, run_trial
 
     cfg = config_from_args(args)
     kind = search_kind(cfg, args.path)  # --path line on a raster file: refused
