@@ -29,6 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from control.loop import Pacing, wait_for_deadline
+from control.plans import CoinOnPath
 from drivers.config import SeekerConfig
 from tools.trial.runner import TrialRequest, embedded_simulator, run_trial
 
@@ -97,7 +98,7 @@ def bench(realtime_s: float, rt_priority: int = 0) -> dict[str, object]:
             while True:
                 for policy in POLICIES:
                     for coin in COINS_M:
-                        r = run_trial(TrialRequest(policy, coin, pace, cfg, bus=spec))
+                        r = run_trial(TrialRequest(policy, CoinOnPath(coin), pace, cfg, bus=spec))
                         o = r.outcome
                         assert o is not None
                         compute.append(o.compute_ns)

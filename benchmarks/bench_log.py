@@ -37,6 +37,7 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
+from control.plans import CoinOnPath  # noqa: E402
 from control.telemetry import CycleRecord, NullSink, TelemetrySink  # noqa: E402
 from drivers.config import SeekerConfig  # noqa: E402
 from tools.foxglove.arm_frames import ArmFrames  # noqa: E402
@@ -329,7 +330,7 @@ def live_trials(tmp: Path, repeats: int) -> dict[str, list[dict[str, Any]]]:
         for live in (False, True):
             req = TrialRequest(
                 "optimal",
-                0.3,
+                CoinOnPath(0.3),
                 pace=Pacing.REALTIME,
                 config=CFG,
                 out_path=str(tmp / "t.mcap"),
@@ -362,7 +363,9 @@ def real_trials(tmp: Path, repeats: int) -> dict[str, Any]:
                 path = str(tmp / f"{pace.value}_{int(rec)}_{i}.mcap") if rec else None
                 t0 = time.perf_counter()
                 r = run_trial(
-                    TrialRequest("optimal", 0.3, pace=pace, config=CFG, out_path=path, seed=i)
+                    TrialRequest(
+                        "optimal", CoinOnPath(0.3), pace=pace, config=CFG, out_path=path, seed=i
+                    )
                 ).to_json_dict()
                 r["wall_s"] = time.perf_counter() - t0
                 out.setdefault(label, []).append(r)

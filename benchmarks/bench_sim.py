@@ -37,6 +37,7 @@ sys.path.insert(0, str(ROOT))
 
 import can  # noqa: E402
 
+from control.plans import CoinOnPath  # noqa: E402
 from drivers.config import SeekerConfig  # noqa: E402
 from drivers.robot import load_robot  # noqa: E402
 from sim.arm import ArmSim  # noqa: E402
@@ -171,7 +172,9 @@ def _twin_request(seed: int) -> Any:
     from tools.trial.runner import TrialRequest
 
     cfg = replace(CFG, control=replace(CFG.control, lock_memory=False))  # as campaigns do
-    return TrialRequest("optimal", 0.3, pace=Pacing.LOCKSTEP, config=cfg, twin=True, seed=seed)
+    return TrialRequest(
+        "optimal", CoinOnPath(0.3), pace=Pacing.LOCKSTEP, config=cfg, twin=True, seed=seed
+    )
 
 
 def bench_twin_trial(repeats: int) -> tuple[float, float, float]:

@@ -47,6 +47,7 @@ from planner.returns import ReturnStreamer, RuckigReturn
 __all__ = [
     "TrialPlan",
     "build_loop",
+    "forget_plans",
     "plan_trial",
     "run_controller",
     "torque_limits_nm",
@@ -161,6 +162,11 @@ def plan_trial(cfg: SeekerConfig, robot: Robot, policy: str, coin: Coin) -> Tria
 _PLANS = threading.local()
 
 
+def forget_plans() -> None:
+    """Empty this thread's plan cache (the next :func:`plan_trial` plans afresh)."""
+    _PLANS.__dict__.pop("plans", None)
+
+
 def _plan_unplaced(cfg: SeekerConfig, robot: Robot, search: SearchPlan) -> TrialPlan:
     """``search`` checked against the arm, the coin not placed yet (at the path start)."""
     elbow = cfg.arm.elbow_sign
@@ -197,7 +203,12 @@ def path_envelope(cfg: SeekerConfig, robot: Robot, search: SearchPlan) -> Envelo
         path.eval(s, pa, ta, ka)
         f = search.centripetal_scale(s)
         return (
-            float(pa[0]), float(pa[1]), float(ta[0]), float(ta[1]), float(ka[0]) * f, float(ka[1]) * f
+            float(pa[0]),
+            float(pa[1]),
+            float(ta[0]),
+            float(ta[1]),
+            float(ka[0]) * f,
+            float(ka[1]) * f,
         )
 
     return torque_envelope(

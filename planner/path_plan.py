@@ -74,16 +74,32 @@ def plan_path(
         )
     ret = return_model if return_model is not None else IdealReturn(accel_mps2)
     limit = speed_limit_mps(path, normal_accel_mps2, extra_limit)
-    L = path.length_m
-    profile = optimize(L, accel_mps2, dens, limit, ret, sensor_radius_m, grid)
-    naive = optimize(L, accel_mps2, dens, limit.min_mps(), ret, sensor_radius_m, grid)
+    profile = optimize(path.length_m, accel_mps2, dens, limit, ret, sensor_radius_m, grid)
+    return path_plan_of(path, profile, dens, limit, accel_mps2, ret, sensor_radius_m, grid)
+
+
+def path_plan_of(
+    path: Path,
+    profile: Profile,
+    density: Density,
+    limit: CurvatureSpeedLimit,
+    accel_mps2: float,
+    return_model: ReturnModel,
+    sensor_radius_m: float,
+    grid: Grid | None = None,
+) -> PathPlan:
+    """The PathPlan of ``profile`` planned along ``path`` for ``density`` and ``limit``: its
+    expected time, runout and the naive baseline (the optimum at the lowest limit)."""
+    naive = optimize(
+        path.length_m, accel_mps2, density, limit.min_mps(), return_model, sensor_radius_m, grid
+    )
     return PathPlan(
         path=path,
-        density=dens,
+        density=density,
         speed_limit=limit,
         profile=profile,
-        expected_time_s=expected_time_s(profile, dens, ret, sensor_radius_m),
+        expected_time_s=expected_time_s(profile, density, return_model, sensor_radius_m),
         naive_profile=naive,
-        naive_expected_time_s=expected_time_s(naive, dens, ret, sensor_radius_m),
-        runout_m=runout_m(profile, ret, sensor_radius_m),
+        naive_expected_time_s=expected_time_s(naive, density, return_model, sensor_radius_m),
+        runout_m=runout_m(profile, return_model, sensor_radius_m),
     )

@@ -27,9 +27,10 @@ import pytest
 from control.actuator import actuator_for
 from control.bus_watch import BusWatch
 from control.loop import LoopOutcome, Pacing
+from control.plans import CoinOnPath
 from control.safety import StopReason
 from control.telemetry import CycleRecord, LogLevel, NullSink
-from control.trial import build_loop, prepare_trial
+from control.trial import build_loop, plan_trial
 from drivers.can_errors import (
     CAN_ERR_FLAG,
     CAN_RTR_FLAG,
@@ -174,7 +175,7 @@ def run_loop(
     base = SeekerConfig()
     cfg = replace(base, control=replace(base.control, max_trial_s=max_trial_s, rt_priority=0))
     robot = load_robot(cfg)
-    tp = prepare_trial(cfg, robot, "optimal", 0.5)
+    tp = plan_trial(cfg, robot, "optimal", CoinOnPath(0.5))
     q_home = robot.ik(*cfg.path.start_m, cfg.arm.elbow_sign)
     d = robot.drives
     home = tuple(
@@ -563,7 +564,7 @@ def test_a_whole_trial_on_a_virtual_bus_with_and_without_echo(echo: bool) -> Non
     sim.attach(sim_bus)
     try:
         spec = BusSpec("virtual", channel, {"receive_own_messages": echo})
-        r = run_trial(TrialRequest("bang-bang", 0.3, config=TRIAL_CFG, bus=spec))
+        r = run_trial(TrialRequest("bang-bang", CoinOnPath(0.3), config=TRIAL_CFG, bus=spec))
     finally:
         sim.stop()
         sim_bus.shutdown()
@@ -592,7 +593,10 @@ def test_a_foreign_sync_on_a_virtual_bus_stops_the_trial() -> None:
 
     try:
         spec = BusSpec("virtual", channel, {"receive_own_messages": True})
-        r = run_trial(TrialRequest("bang-bang", 0.3, config=TRIAL_CFG, bus=spec), sink=StartRogue())
+        r = run_trial(
+            TrialRequest("bang-bang", CoinOnPath(0.3), config=TRIAL_CFG, bus=spec),
+            sink=StartRogue(),
+        )
     finally:
         for t in task:
             t.stop()

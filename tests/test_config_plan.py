@@ -221,7 +221,7 @@ def test_default_raster_trial_stays_inside_its_workspace() -> None:
     """Issue 13 item 4: the default configuration's raster, default coin, detected at 2.79 s:
     the return left the workspace box while the plan said runout 0. The area plan now tries
     every possible detection point and draws the workspace around every return."""
-    from control.area_trial import plan_area
+    from control.plans import plan_area
 
     cfg = replace(SeekerConfig(), path=replace(SeekerConfig().path, kind="raster"))
     ap = plan_area(cfg)

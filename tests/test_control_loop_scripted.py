@@ -27,9 +27,10 @@ import pytest
 
 from control.actuator import DryRunActuator
 from control.loop import Pacing
+from control.plans import CoinOnPath
 from control.safety import StopReason
 from control.telemetry import NullSink
-from control.trial import build_loop, prepare_trial
+from control.trial import build_loop, plan_trial
 from drivers.cia402 import Obj
 from drivers.config import SeekerConfig
 from drivers.pdo import PdoCodec
@@ -121,7 +122,7 @@ def _setup(fail_after_syncs: int = 0) -> tuple[SeekerConfig, Any, Any, ScriptedD
     base = SeekerConfig()
     cfg = replace(base, control=replace(base.control, max_trial_s=0.3, rt_priority=0))
     robot = load_robot(cfg)
-    tp = prepare_trial(cfg, robot, "optimal", 0.5)
+    tp = plan_trial(cfg, robot, "optimal", CoinOnPath(0.5))
     q_home = robot.ik(*cfg.path.start_m, cfg.arm.elbow_sign)  # the tool at the path start
     drives = robot.drives
     home_counts = tuple(

@@ -15,6 +15,7 @@ import can
 import pytest
 
 from control.loop import Pacing
+from control.plans import CoinOnPath
 from control.safety import StopReason
 from control.telemetry import CycleRecord, NullSink
 from drivers.bus import BusSpec, open_bus
@@ -67,7 +68,7 @@ class InjectAt(NullSink):
 
 
 def _trial(spec: BusSpec, policy: str, coin: float, **kw: object) -> TrialResult:
-    return run_trial(TrialRequest(policy, coin, Pacing.LOCKSTEP, CFG, bus=spec), **kw)  # type: ignore[arg-type]
+    return run_trial(TrialRequest(policy, CoinOnPath(coin), Pacing.LOCKSTEP, CFG, bus=spec), **kw)  # type: ignore[arg-type]
 
 
 def _clear_faults(spec: BusSpec) -> None:
@@ -192,7 +193,7 @@ def test_missed_detection_is_not_found_at_the_end_of_the_path(sim_bus: BusSpec) 
 def test_bad_input_is_refused_before_anything_moves() -> None:
     for policy, coin in (("optimal", 0.8), ("optimal", -0.1), ("nonsense", 0.2)):
         with pytest.raises(TrialError):
-            run_trial(TrialRequest(policy, coin, bus=BusSpec("virtual", "unused")))
+            run_trial(TrialRequest(policy, CoinOnPath(coin), bus=BusSpec("virtual", "unused")))
     from dataclasses import replace
 
     from drivers.config import PathConfig
@@ -201,7 +202,10 @@ def test_bad_input_is_refused_before_anything_moves() -> None:
     with pytest.raises(TrialError, match="runout"):
         run_trial(
             TrialRequest(
-                "certainty-equivalence", 0.2, config=short, bus=BusSpec("virtual", "unused")
+                "certainty-equivalence",
+                CoinOnPath(0.2),
+                config=short,
+                bus=BusSpec("virtual", "unused"),
             )
         )
 
@@ -272,7 +276,7 @@ def test_at_rest_with_the_sensor_on_but_off_the_coin_is_its_own_outcome(
     from dataclasses import replace
 
     cfg = replace(CFG, control=replace(CFG.control, detect_offset_m=0.005))
-    r = run_trial(TrialRequest("optimal", 0.3, Pacing.LOCKSTEP, cfg, bus=sim_bus))
+    r = run_trial(TrialRequest("optimal", CoinOnPath(0.3), Pacing.LOCKSTEP, cfg, bus=sim_bus))
     assert r.final_error_m is not None and r.final_error_m > cfg.control.found_tolerance_m
     assert r.stop_reason is StopReason.COMPLETED_OFF_TARGET, r.stop_message
     assert not r.found and r.exit_code == 1
@@ -349,7 +353,13 @@ def test_dry_run_sends_zero_torque_never_enables_and_records_what_it_would_comma
         sim_bus,
         lambda: run_trial(
             TrialRequest(
-                "optimal", 0.3, Pacing.LOCKSTEP, CFG, bus=sim_bus, dry_run=True, out_path=str(out)
+                "optimal",
+                CoinOnPath(0.3),
+                Pacing.LOCKSTEP,
+                CFG,
+                bus=sim_bus,
+                dry_run=True,
+                out_path=str(out),
             )
         ),
     )
@@ -387,7 +397,9 @@ def test_recording_to_mcap(sim_bus: BusSpec, tmp_path: Path) -> None:
 
     out = tmp_path / "trial.mcap"
     r = run_trial(
-        TrialRequest("bang-bang", 0.2, Pacing.LOCKSTEP, CFG, bus=sim_bus, out_path=str(out))
+        TrialRequest(
+            "bang-bang", CoinOnPath(0.2), Pacing.LOCKSTEP, CFG, bus=sim_bus, out_path=str(out)
+        )
     )
     assert r.found and r.recorder_dropped == 0
     contents = read_mcap(out)
@@ -404,7 +416,7 @@ def test_identity_mismatch_refuses_to_enable(sim_bus: BusSpec) -> None:
     elbow = replace(CFG.drives[1], identity=Identity(0x1234, 0x5678, 0x1))
     cfg = replace(CFG, drives=(CFG.drives[0], elbow))
     with pytest.raises(IdentityMismatchError, match="elbow"):
-        run_trial(TrialRequest("optimal", 0.2, Pacing.LOCKSTEP, cfg, bus=sim_bus))
+        run_trial(TrialRequest("optimal", CoinOnPath(0.2), Pacing.LOCKSTEP, cfg, bus=sim_bus))
 
 
 def test_bring_up_writes_the_configured_pdo_transmission_type(sim_bus: BusSpec) -> None:
@@ -421,7 +433,9 @@ def test_bring_up_writes_the_configured_pdo_transmission_type(sim_bus: BusSpec) 
     def ratio(c: SeekerConfig) -> float:
         r, log = _with_log(
             sim_bus,
-            lambda: run_trial(TrialRequest("optimal", 0.2, Pacing.LOCKSTEP, c, bus=sim_bus)),
+            lambda: run_trial(
+                TrialRequest("optimal", CoinOnPath(0.2), Pacing.LOCKSTEP, c, bus=sim_bus)
+            ),
         )
         assert r.found
         return log.counts.get(status_cob, 0) / log.counts[CFG.control.sync_cob_id]
@@ -446,7 +460,9 @@ def test_detection_latency_compensation_at_certainty_equivalence_speed(
     got = {}
     for name, cfg in (("compensated", CFG), ("raw", raw)):
         r = run_trial(
-            TrialRequest("certainty-equivalence", coin, Pacing.LOCKSTEP, cfg, bus=sim_bus)
+            TrialRequest(
+                "certainty-equivalence", CoinOnPath(coin), Pacing.LOCKSTEP, cfg, bus=sim_bus
+            )
         )
         assert r.found and r.coin_estimate_m is not None and r.final_error_m is not None
         assert r.outcome is not None

@@ -16,6 +16,7 @@ import can
 import pytest
 
 from control.bringup import BringUp
+from control.plans import CoinOnPath
 from control.safety import StopReason
 from control.telemetry import NullSink
 from drivers.bus import open_bus, socketcand_spec
@@ -76,7 +77,9 @@ def simulated(hw: SeekerConfig) -> Iterator[tuple[EmbeddedSimulator, can.BusABC]
 def trial(hw: SeekerConfig, cfg: SeekerConfig, coin_s_m: float = 0.3) -> TrialResult:
     with run_embedded(hw, "127.0.0.1", 0) as emb:
         spec = socketcand_spec("127.0.0.1", emb.port, cfg.bus.channel, bitrate=cfg.bus.bitrate)
-        return run_trial(TrialRequest(policy="optimal", coin_s_m=coin_s_m, config=cfg, bus=spec))
+        return run_trial(
+            TrialRequest(policy="optimal", coin=CoinOnPath(coin_s_m), config=cfg, bus=spec)
+        )
 
 
 def test_same_trial_runs_unchanged_on_reconfigured_devices(tmp_path: Path) -> None:

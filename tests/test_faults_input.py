@@ -31,6 +31,7 @@ from test_faults_matrix import (
     rx_times_ns,
 )
 
+from control.plans import CoinOnPath
 from control.safety import StopReason
 from sim.bus_server import BusServer
 from tools.cli import main as cli_main
@@ -248,7 +249,9 @@ def test_malformed_canopen_frames_during_a_trial_are_counted(
     out = tmp_path / "garbage.mcap"
     frames = [(c, False, d) for c, d in BAD_LENGTH] + UNKNOWN
     sink = TriggerSink(0.1, lambda: _spray(injector, frames))
-    result = run_trial(TrialRequest("bang-bang", 0.3, bus=sim.spec, out_path=str(out)), sink=sink)
+    result = run_trial(
+        TrialRequest("bang-bang", CoinOnPath(0.3), bus=sim.spec, out_path=str(out)), sink=sink
+    )
     sink.join()
     assert result.stop_reason is StopReason.COMPLETED_FOUND, result.stop_message
     assert result.exit_code == 0
@@ -275,7 +278,9 @@ def test_wrong_length_rpdo_makes_the_drive_object_and_the_trial_stop(
             can.Message(arbitration_id=0x202, data=b"\x01\x02\x03", is_extended_id=False)
         ),
     )
-    result = run_trial(TrialRequest("bang-bang", 0.3, bus=sim.spec, out_path=str(out)), sink=sink)
+    result = run_trial(
+        TrialRequest("bang-bang", CoinOnPath(0.3), bus=sim.spec, out_path=str(out)), sink=sink
+    )
     sink.join()
     assert result.stop_reason is StopReason.FOREIGN_PRODUCER, result.stop_message
     assert result.exit_code == 1
@@ -485,7 +490,7 @@ def test_real_trial_file_read_back_after_truncation(
     every CAN frame up to the cut, in order."""
     injector.clear()
     out = tmp_path / "real.mcap"
-    result = run_trial(TrialRequest("optimal", 0.25, bus=sim.spec, out_path=str(out)))
+    result = run_trial(TrialRequest("optimal", CoinOnPath(0.25), bus=sim.spec, out_path=str(out)))
     assert result.stop_reason is StopReason.COMPLETED_FOUND
     full = read_mcap(out)
     data = out.read_bytes()

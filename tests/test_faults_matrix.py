@@ -36,6 +36,7 @@ import pytest
 from procs import alive, children_of
 
 from control.loop import Pacing
+from control.plans import CoinOnPath
 from control.safety import StopReason
 from control.telemetry import CycleRecord, LogLevel, NullSink
 from drivers.bus import BusSpec, open_bus, socketcand_spec
@@ -119,8 +120,6 @@ class SimProcess:
             if s is not None:
                 s.close()
         return int(self.proc.returncode)
-
-
 
 
 # --------------------------------------------------------------------------- the injector
@@ -351,7 +350,12 @@ def run_scenario(sim: SimProcess, inj: Injector, sc: Scenario, out: Path) -> Tri
         at_s, action = sc.during
         sink = TriggerSink(at_s, lambda: action(inj))
     req = TrialRequest(
-        sc.policy, sc.coin_s_m, pace=sc.pace, config=sc.config, bus=sim.spec, out_path=str(out)
+        sc.policy,
+        CoinOnPath(sc.coin_s_m),
+        pace=sc.pace,
+        config=sc.config,
+        bus=sim.spec,
+        out_path=str(out),
     )
     guard = StallGuard(inj, sc.stall_after_s)
     try:
@@ -716,7 +720,7 @@ def test_simulator_killed_mid_trial(shared_sim: SimProcess, tmp_path: Path) -> N
     out = tmp_path / "trial.mcap"
     try:
         sink = TriggerSink(0.3, sim.kill)
-        req = TrialRequest("bang-bang", 0.3, bus=sim.spec, out_path=str(out))
+        req = TrialRequest("bang-bang", CoinOnPath(0.3), bus=sim.spec, out_path=str(out))
         result = run_trial(req, sink=sink)
         sink.join()
     finally:
@@ -873,8 +877,6 @@ def test_embedded_simulator_does_not_outlive_a_killed_trial(tmp_path: Path) -> N
         for pid in sims:  # never leave a stray simulator behind, whatever the outcome
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
-
-
 
 
 # --------------------------------------------------------------------------- fault plumbing

@@ -18,6 +18,7 @@ import jsonschema
 import pytest
 from test_log_recorder import OFFICIAL_REQUIRED, _objects_at
 
+from control.plans import CoinOnPath
 from drivers.config import SeekerConfig
 from tools.recording.mcap_read import read_mcap
 
@@ -33,7 +34,9 @@ def trial(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any
     from tools.trial.runner import TrialRequest, run_trial
 
     path = tmp_path_factory.mktemp("trial") / "bang-bang.mcap"
-    result = run_trial(TrialRequest("bang-bang", 0.3, config=CFG, out_path=str(path), seed=3))
+    result = run_trial(
+        TrialRequest("bang-bang", CoinOnPath(0.3), config=CFG, out_path=str(path), seed=3)
+    )
     return path, result.to_json_dict()
 
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from control.area_trial import plan_area, random_coins_m
+from control.plans import plan_area, random_coins_m
 from control.reference import Phase, ReferenceStreamer
 from drivers.config import load_config
 from planner.localize import CoinLocator, DetectionGeometry, rectangle_support

@@ -11,11 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from control.area_trial import plan_area, random_coins_m
+from control.plans import CoinInPlane, plan_area, random_coins_m
 from drivers.config import load_config
 from tools.recording.mcap_read import read_mcap
-from tools.trial.raster import run_area_trial
-from tools.trial.runner import TrialRequest
+from tools.trial.runner import TrialRequest, run_trial
 
 ROOT = Path(__file__).resolve().parent.parent
 RASTER_TOML = str(ROOT / "configs" / "raster.toml")
@@ -29,8 +28,8 @@ def test_raster_trials_find_every_coin_within_5mm_and_5_percent(tmp_path: Path) 
     coins = random_coins_m(pc.raster_origin_m, pc.raster_size_m, N_COINS, 2026)
     for k, coin in enumerate(coins):
         out = str(tmp_path / f"t{k}.mcap") if k == 0 else None
-        req = TrialRequest(policy="optimal", coin_s_m=0.0, config=CFG, out_path=out, seed=k)
-        res = run_area_trial(req, coin, config_path=RASTER_TOML)
+        req = TrialRequest("optimal", CoinInPlane(*coin), config=CFG, out_path=out, seed=k)
+        res = run_trial(req, config_path=RASTER_TOML)
         assert res.found, (coin, res.stop_reason, res.stop_message)
         assert res.final_error_m is not None and res.final_error_m < 0.005, (coin, res)
         assert abs(res.total_time_s / res.predicted_total_time_s - 1.0) < 0.05, (coin, res)

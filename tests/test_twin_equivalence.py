@@ -22,6 +22,7 @@ from typing import Any
 import pytest
 
 from control.loop import Pacing
+from control.plans import CoinInPlane, CoinOnPath
 from drivers.bus import socketcand_spec
 from drivers.config import SeekerConfig, load_config
 from sim.simulator import FrameLoss, run_embedded
@@ -96,7 +97,7 @@ def test_twin_equals_wire_for_each_policy(
     policy: str, coin_s_m: float, seed: int, tmp_path: Path
 ) -> None:
     req = TrialRequest(
-        policy=policy, coin_s_m=coin_s_m, pace=Pacing.LOCKSTEP, config=CFG, seed=seed
+        policy=policy, coin=CoinOnPath(coin_s_m), pace=Pacing.LOCKSTEP, config=CFG, seed=seed
     )
     twin = run_trial(replace(req, twin=True, out_path=str(tmp_path / "twin.mcap")))
     assert lockstep_held(_frames(tmp_path / "twin.mcap"))  # the twin always is
@@ -110,20 +111,16 @@ def test_twin_equals_wire_for_each_policy(
 
 
 def test_twin_equals_wire_for_a_raster_trial(tmp_path: Path) -> None:
-    from tools.trial.raster import run_area_trial
-
     path = ROOT / "configs" / "raster.toml"
     cfg = load_config(path)
     cfg = replace(cfg, control=replace(cfg.control, lockstep_partial_timeout_ms=100.0))
-    req = TrialRequest(policy="optimal", coin_s_m=0.0, pace=Pacing.LOCKSTEP, config=cfg, seed=4)
-    coin = (0.01, 0.41)
-    twin = run_area_trial(
-        replace(req, twin=True, out_path=str(tmp_path / "twin.mcap")), coin, config_path=str(path)
+    coin = CoinInPlane(0.01, 0.41)
+    req = TrialRequest(policy="optimal", coin=coin, pace=Pacing.LOCKSTEP, config=cfg, seed=4)
+    twin = run_trial(
+        replace(req, twin=True, out_path=str(tmp_path / "twin.mcap")), config_path=str(path)
     )
     for _ in range(3):  # the wire again only when the loaded host broke its lockstep
-        wire = run_area_trial(
-            replace(req, out_path=str(tmp_path / "wire.mcap")), coin, config_path=str(path)
-        )
+        wire = run_trial(replace(req, out_path=str(tmp_path / "wire.mcap")), config_path=str(path))
         if lockstep_held(_frames(tmp_path / "wire.mcap")):
             break
     assert twin.found
@@ -134,7 +131,9 @@ def test_twin_equals_wire_under_seeded_frame_loss(tmp_path: Path) -> None:
     """1 % of the frames lost from the first commanded torque, drawn by the bus server's
     seeded RNG: the same frames are lost in the twin and on the wire."""
     loss = FrameLoss(rate=0.01, seed=7)
-    req = TrialRequest(policy="bang-bang", coin_s_m=0.22, pace=Pacing.LOCKSTEP, config=CFG, seed=3)
+    req = TrialRequest(
+        policy="bang-bang", coin=CoinOnPath(0.22), pace=Pacing.LOCKSTEP, config=CFG, seed=3
+    )
     run_trial(replace(req, twin=True, out_path=str(tmp_path / "clean.mcap")))
     twin = run_trial(replace(req, twin=True, frame_loss=loss, out_path=str(tmp_path / "twin.mcap")))
     with run_embedded(CFG, "127.0.0.1", 0, seed=3, frame_loss=loss) as emb:

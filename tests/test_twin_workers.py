@@ -19,17 +19,16 @@ import pytest
 from procs import children_of
 
 from control.loop import Pacing
+from control.plans import CoinOnPath
 from control.telemetry import CycleRecord, NullSink
-from control.trial import prepare_trial
+from control.trial import forget_plans, plan_trial
 from drivers.config import SeekerConfig
 from drivers.robot import load_robot
 from tools.campaign.run import TrialSpec, plan_campaign, run_campaign, run_real_trial
-from tools.trial.runner import TrialRequest, plan_line_trial, run_trial
+from tools.trial.runner import TrialRequest, run_trial
 
 CFG = SeekerConfig()
 FIELDS = ("found", "detect_time_s", "total_time_s", "final_error_m", "cycles", "stop_reason")
-
-
 
 
 class ChildWatch(NullSink):
@@ -48,7 +47,7 @@ class ChildWatch(NullSink):
 def test_a_twin_trial_starts_no_process() -> None:
     before = set(children_of(os.getpid()))
     watch = ChildWatch()
-    req = TrialRequest(policy="optimal", coin_s_m=0.25, pace=Pacing.LOCKSTEP, twin=True)
+    req = TrialRequest(policy="optimal", coin=CoinOnPath(0.25), pace=Pacing.LOCKSTEP, twin=True)
     r = run_trial(req, sink=watch)
     assert r.found
     assert watch.samples >= 5
@@ -59,10 +58,12 @@ def test_a_twin_trial_starts_no_process() -> None:
 def test_a_reused_plan_equals_a_fresh_one() -> None:
     robot = load_robot(CFG)
     for policy in ("optimal", "bang-bang", "certainty-equivalence"):
-        plan_line_trial(CFG, robot, policy, 0.2)  # the cached part
+        plan_trial(CFG, robot, policy, CoinOnPath(0.2))  # the cached part
         for coin in (0.0, 0.05, 0.31, CFG.path.search_length_m):
-            a = plan_line_trial(CFG, robot, policy, coin)
-            b = prepare_trial(CFG, robot, policy, coin)
+            a = plan_trial(CFG, robot, policy, CoinOnPath(coin))  # placed on the cached plan
+            forget_plans()
+            b = plan_trial(CFG, robot, policy, CoinOnPath(coin))  # planned afresh
+            assert a.search is not b.search
             for f in (
                 "policy",
                 "coin_s_m",
@@ -71,12 +72,13 @@ def test_a_reused_plan_equals_a_fresh_one() -> None:
                 "predicted_detect_time_s",
                 "runout_m",
                 "start_q_rad",
+                "envelope",
             ):
                 assert getattr(a, f) == getattr(b, f), (policy, coin, f)
     from drivers.errors import TrialError
 
     with pytest.raises(TrialError, match="outside the search interval"):
-        plan_line_trial(CFG, robot, "optimal", 7.0)  # a bad coin is still refused
+        plan_trial(CFG, robot, "optimal", CoinOnPath(7.0))  # a bad coin is still refused
 
 
 @pytest.mark.slow
@@ -85,7 +87,9 @@ def test_trials_in_one_process_do_not_leak_into_each_other() -> None:
     result, and a different coin a different one."""
 
     def fields(coin: float, policy: str = "bang-bang") -> dict[str, Any]:
-        req = TrialRequest(policy=policy, coin_s_m=coin, pace=Pacing.LOCKSTEP, twin=True, seed=5)
+        req = TrialRequest(
+            policy=policy, coin=CoinOnPath(coin), pace=Pacing.LOCKSTEP, twin=True, seed=5
+        )
         d = run_trial(req).to_json_dict()
         return {k: d[k] for k in FIELDS}
 

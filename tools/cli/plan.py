@@ -158,6 +158,8 @@ def run(args: argparse.Namespace) -> int:
     from tools.cli.plan_settings import check_options, plot_file, resolve
 
     cfg = load_config(args.config) if args.config else None
+    if cfg is not None and args.path is None and cfg.path.kind != "line":
+        args.path = cfg.path.kind  # the file's own path, as `seeker trial` and campaign run it
     check_options(args, cfg)
     if args.plot:
         args.plot = plot_file(args.plot)
@@ -187,9 +189,14 @@ def _run_line(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
     def evaluate(profile: Any) -> float:
         return expected_time_s(profile, density, ret, radius)
 
+    search = _trial_search(args, cfg)
     as_trial = cfg is not None and density is None and args.vmax is None and not args.solver
-    if as_trial:  # exactly what `seeker trial --config` runs (control.plans)
-        profile = profile_for(args.policy, length_m, accel, ret, radius)
+    if as_trial:  # what `seeker trial --config` runs (with --length/--accel: for those values)
+        profile = (
+            search.profile
+            if search is not None
+            else profile_for(args.policy, length_m, accel, ret, radius)
+        )
         solver = "numeric" if args.policy == RADIUS_OPTIMAL else "closed-form"
     else:
         policy = Policy.OPTIMAL if args.policy == RADIUS_OPTIMAL else Policy(args.policy)
@@ -246,7 +253,7 @@ def _run_line(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
 def _run_path(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
     """``--path``: the optimizer along the configuration's path geometry."""
     from planner.errors import PlanningError
-    from planner.path_plan import plan_path
+    from planner.path_plan import path_plan_of, plan_path
 
     accel, ret, radius = st.accel_mps2, st.returns, st.radius_m
     if args.policy != "optimal":
@@ -261,8 +268,14 @@ def _run_path(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
             f"density file {args.density!r} covers 0..{density.length_m:g} m but the "
             f"{args.path} path is {path.length_m:.6g} m long; give a density over the whole path"
         )
-    extra = _arm_limit(args, cfg, path, accel, info) if args.arm_limits else args.vmax
-    pp = plan_path(path, accel, normal, density, extra, ret, radius)
+    search = _trial_search(args, cfg if args.config else None)
+    if search is not None:  # exactly what `seeker trial --config` runs
+        pp = path_plan_of(
+            path, search.profile, search.density, search.speed_limit, accel, search.returns, radius
+        )
+    else:
+        extra = _arm_limit(args, cfg, path, accel, info) if args.arm_limits else args.vmax
+        pp = plan_path(path, accel, normal, density, extra, ret, radius)
     info["min_speed_limit_mps"] = pp.speed_limit.min_mps()
     prof = pp.profile
     result: dict[str, Any] = {
@@ -272,10 +285,11 @@ def _run_path(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
         "length_m": path.length_m,
         "accel_mps2": accel,
         "normal_accel_mps2": normal,
-        "return_model": st.return_name,
+        "return_model": "ruckig" if search is not None else st.return_name,
         "sensor_radius_m": radius,
         "vmax_mps": args.vmax,
-        "density": args.density or ("area-uniform" if args.path == "raster" else "uniform"),
+        "density": _density_name(args, search),
+        "as_trial": search is not None,
         "sources": st.sources,
         "config": args.config,
         "expected_time_s": pp.expected_time_s,
@@ -296,6 +310,44 @@ def _run_path(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
     else:
         _print_path(args, st, result, pp, cfg.sensor.sensing_radius_m)
     return 0
+
+
+#: the options that change what is planned from what `seeker trial --config` runs
+_MODEL_OPTIONS = (
+    "density",
+    "vmax",
+    "solver",
+    "length",
+    "accel",
+    "sensor_radius",
+    "return_model",
+    "jerk",
+    "raster_size",
+    "spacing",
+    "normal_accel",
+)
+
+
+def _trial_search(args: argparse.Namespace, cfg: Any) -> Any:
+    """The search `seeker trial` and `seeker campaign` run with this --config
+    (control.trial.plan_trial, the one plan path), or None when there is no --config, its
+    path is not a trial's or an option changes what is planned."""
+    from control.plans import TRIAL_PATHS
+    from control.trial import plan_trial
+    from drivers.robot import load_robot
+
+    if cfg is None or cfg.path.kind not in TRIAL_PATHS or args.path not in (None, cfg.path.kind):
+        return None
+    if args.arm_limits or any(getattr(args, k) is not None for k in _MODEL_OPTIONS):
+        return None
+    return plan_trial(cfg, load_robot(cfg), args.policy, None).search
+
+
+def _density_name(args: argparse.Namespace, search: Any) -> str:
+    """What the density of a --path plan is (the trial's: where a coin is first detected)."""
+    if search is not None:
+        return "first detection of a coin uniform over the rectangle (the trial's)"
+    return str(args.density or ("area-uniform" if args.path == "raster" else "uniform"))
 
 
 def _path_for(args: argparse.Namespace, cfg: Any) -> tuple[Any, dict[str, Any]]:
@@ -383,6 +435,11 @@ def _print_path(
             f"(sensing radius {sensing:g} m: every point within {info['max_gap_m']:.4f} m "
             f"of a pass; {verdict})\n"
         )
+    if r.get("as_trial"):
+        out.write(
+            "  the plan `seeker trial` and `seeker campaign` run with this configuration "
+            "(density: where a coin is first detected)\n"
+        )
     out.write(f"  lowest speed limit  {info['min_speed_limit_mps']:.4f} m/s\n")
     out.write(f"  expected time       {pp.expected_time_s:.4f} s\n")
     out.write(
@@ -404,12 +461,14 @@ def _print_path(
 
 
 def _area_runout_m(cfg: Any) -> float:
-    """How far the trial's returns go past the raster's box (control.area_trial)."""
+    """How far the trial's returns go past the raster's box (its area plan)."""
     from dataclasses import replace
 
-    from control.area_trial import plan_area
+    from control.trial import plan_trial
+    from drivers.robot import load_robot
 
-    return plan_area(replace(cfg, path=replace(cfg.path, kind="raster"))).runout_m
+    raster_cfg = replace(cfg, path=replace(cfg.path, kind="raster"))
+    return float(plan_trial(raster_cfg, load_robot(raster_cfg), "optimal", None).search.runout_m)
 
 
 def _plot_path(path_png: str, pp: Any) -> None:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-
 from typing import TYPE_CHECKING
 
 from tools.cli import argtypes as at
@@ -225,7 +224,11 @@ def _run(args: argparse.Namespace) -> int:
 #: called, and how to place that kind of coin
 _COIN_OPTIONS = {
     "CoinOnPath": (("--coin",), "a line-path option", "on the line use --coin S"),
-    "CoinInPlane": (("--coin-xy", "--coin-seed"), "a raster option", "on a raster use --coin-xy X,Y"),
+    "CoinInPlane": (
+        ("--coin-xy", "--coin-seed"),
+        "a raster option",
+        "on a raster use --coin-xy X,Y",
+    ),
 }
 
 

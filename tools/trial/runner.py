@@ -34,9 +34,9 @@ import canopen
 
 from control.actuator import actuator_for
 from control.loop import LoopOutcome, Pacing
+from control.plans import Coin
 from control.safety import StopReason, judge_final_error
 from control.telemetry import LogLevel, TelemetrySink
-from control.plans import Coin
 from control.trial import TrialPlan, plan_trial, run_controller
 from drivers.bus import BusSpec, open_bus, socketcand_spec
 from drivers.cia301 import connect_network, release_network, resume_network
