@@ -259,3 +259,68 @@ def test_campaign_refuses_a_policy_the_path_cannot_run_before_starting(
     assert main(["campaign", "--config", str(short), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "certainty-equivalence needs 0.500 m of runout" in err and not out.exists()
+
+
+def _cli(*args: str) -> str:
+    """`seeker ARGS...` as a user types it; its stdout (exit 0 asserted)."""
+    p = subprocess.run(
+        [sys.executable, "-m", "tools.cli", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert p.returncode == 0, p.stderr
+    return p.stdout
+
+
+def _recorded_segments(mcap: Path) -> list[dict[str, float]]:
+    from tools.recording.mcap_read import read_mcap
+
+    segs: list[dict[str, float]] = read_mcap(mcap).trial_meta()["profile"]["segments"]
+    return segs
+
+
+@pytest.mark.timeout(900)
+@pytest.mark.parametrize(
+    ("config", "coin"),
+    [(SIM, ("--coin", "0.3")), (RASTER, ("--coin-xy", "0.01,0.41"))],
+    ids=["line", "raster"],
+)
+def test_plan_trial_and_campaign_plan_the_same_search_from_the_same_file(
+    tmp_path: Path, config: str, coin: tuple[str, str]
+) -> None:
+    """Issue 22: `seeker plan --config configs/raster.toml` planned a line (L = 0.5 m) while
+    `seeker trial` with the same file ran the raster. Now all three plan the file's search:
+    the profile `seeker plan` prints is the one the trial and the campaign's trial record."""
+    cfg = load_config(config)
+    plan = json.loads(_cli("plan", "--config", config, "--json"))
+    trial_mcap = tmp_path / "trial.mcap"
+    trial = json.loads(
+        _cli("trial", "--config", config, "--twin", *coin, "--out", str(trial_mcap), "--json")
+    )
+    out = tmp_path / "campaign"
+    _cli(
+        *("campaign", "--config", config, "--policies", "optimal", "--targets", "1"),
+        *("--workers", "1", "--no-progress", "--out", str(out)),
+    )
+    planned = plan["segments"]
+    assert isinstance(planned, list) and len(planned) > 1
+    for recorded in (
+        _recorded_segments(trial_mcap),
+        _recorded_segments(out / "optimal" / "t000_r00.mcap"),
+    ):
+        assert len(recorded) == len(planned)
+        for a, b in zip(recorded, planned, strict=True):
+            assert a == pytest.approx(b, rel=1e-12, abs=1e-15)
+    assert trial["found"] and trial["stop_reason"] == "completed_found"
+    if cfg.path.kind == "raster":
+        path = plan["path"]
+        assert isinstance(path, dict) and path["kind"] == "raster" and plan["as_trial"] is True
+        assert plan["length_m"] == pytest.approx(path_from_config(cfg).length_m)
+        assert plan["length_m"] > 3 * cfg.path.search_length_m  # not the 0.5 m line of before
+        assert trial["path"] == "raster" and trial["raster_passes"] == path["passes"]
+        assert path["trial_return_runout_m"] == pytest.approx(trial["runout_m"])
+    else:
+        assert plan["length_m"] == cfg.path.search_length_m
+        assert plan["runout_m"] == pytest.approx(trial["runout_m"], abs=1e-3)
