@@ -17,6 +17,13 @@ from __future__ import annotations
 
 from typing import Protocol
 
+#: the dry run's label in the log (events, and the meaning of the recorded torques)
+DRY_RUN_NOTE = (
+    "dry run: the drives stay disabled and every torque RPDO carries 0; the commanded torques "
+    "recorded (/joint_states torque_cmd_nm) are what the controller would have sent at the "
+    "measured state of an arm that does not move"
+)
+
 
 class Actuator(Protocol):
     """The torque side of the cycle (see the module docstring)."""

@@ -52,6 +52,16 @@ def torque_codecs(cfg: SeekerConfig) -> tuple[PdoCodec, PdoCodec]:
     return codecs
 
 
+def detect_latency_s(cfg: SeekerConfig) -> float:
+    """Latency [s] from the sensor's physical crossing to the feedback sample the loop pairs
+    its edge with: ``control.detect_latency_s``, or when that is negative (the default) the
+    sensor's switching delay plus half a control period (see ControlConfig)."""
+    c = cfg.control
+    if c.detect_latency_s >= 0.0:
+        return c.detect_latency_s
+    return cfg.sensor.switching_delay_s + 0.5 * c.period_ns / 1e9
+
+
 class Feedback:
     """The receive side of the cycle for two drives (index 0, 1) and the sensor (index 2).
 

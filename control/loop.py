@@ -14,8 +14,8 @@ Each cycle k:
    checks (:mod:`control.safety`), and the phase's own work (detection, at rest, brake);
 5. torque RPDOs (per mille of rated torque), then the cycle's telemetry.
 
-The phases (:class:`LoopPhase`) and their transitions (:data:`TRANSITIONS`, the one table;
-docs/ARCHITECTURE.md has it as a table)::
+The phases (:class:`~control.phases.LoopPhase`) and their transitions
+(:data:`~control.phases.TRANSITIONS`, the one table; docs/ARCHITECTURE.md has it as a table)::
 
     HANDOVER  feedback -> SEARCH; fault -> STOP
     SEARCH    detected -> RETURN; at target (end of the search) -> SETTLE; fault -> BRAKE
@@ -46,16 +46,23 @@ import math
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
-from enum import Enum
 
 import can
 import numpy as np
 
-from control.actuator import Actuator, TorqueActuator
+from control.actuator import DRY_RUN_NOTE, Actuator, TorqueActuator
 from control.bus_watch import BusWatch
 from control.computed_torque import ComputedTorque, CtStatus
-from control.feedback import Feedback, torque_codecs
-from control.pacing import Pacing, RealtimeContext, wait_for_deadline
+from control.feedback import Feedback, detect_latency_s, torque_codecs
+from control.pacing import (
+    Pacer,
+    Pacing,
+    RealtimeContext,
+    StopRequest,
+    timing_stats_us,
+    wait_for_deadline,
+)
+from control.phases import TRANSITIONS, Event, LoopPhase, next_phase
 from control.reference import Phase, ReferenceStreamer
 from control.safety import SafetyMonitor, StopReason
 from control.settle import SettleWindow
@@ -79,75 +86,7 @@ __all__ = [
 ]
 
 
-def detect_latency_s(cfg: SeekerConfig) -> float:
-    """Latency [s] from the sensor's physical crossing to the feedback sample the loop pairs
-    its edge with: ``control.detect_latency_s``, or when that is negative (the default) the
-    sensor's switching delay plus half a control period (see ControlConfig)."""
-    c = cfg.control
-    if c.detect_latency_s >= 0.0:
-        return c.detect_latency_s
-    return cfg.sensor.switching_delay_s + 0.5 * c.period_ns / 1e9
-
-
-#: the dry run's label in the log (events, and the meaning of the recorded torques)
-DRY_RUN_NOTE = (
-    "dry run: the drives stay disabled and every torque RPDO carries 0; the commanded torques "
-    "recorded (/joint_states torque_cmd_nm) are what the controller would have sent at the "
-    "measured state of an arm that does not move"
-)
-
-
 _SINGULAR = int(CtStatus.SINGULAR)
-
-
-class LoopPhase(Enum):
-    """The phases of a trial's cycle."""
-
-    HANDOVER = "handover"  #: from bring-up: zero torque until both drives have reported
-    SEARCH = "search"  #: following the search profile, watching for the rising edge
-    RETURN = "return"  #: streaming the return to the coin estimate
-    SETTLE = "settle"  #: holding at the end of the return or the search until at rest
-    BRAKE = "brake"  #: a controlled stop: braking to rest
-    STOP = "stop"  #: the trial ended (the loop exits)
-
-
-class Event(Enum):
-    """What moves the cycle from one phase to the next."""
-
-    FEEDBACK = "feedback"  #: both drives have reported once
-    DETECTED = "detected"  #: a rising edge during the search gave a coin estimate
-    AT_TARGET = "at target"  #: the reference came to rest (end of search or return)
-    SETTLED = "settled"  #: the arm is at rest (SettleWindow)
-    BRAKE_OVER = "brake over"  #: control.max_brake_s elapsed while braking
-    FAULT = "fault"  #: a controlled-stop reason latched (the arm can be braked)
-    HARD_FAULT = "hard fault"  #: a fault after which the controller cannot brake
-
-
-_P, _E = LoopPhase, Event
-#: the one transition table: (phase, event) → next phase; a pair not listed leaves the phase
-TRANSITIONS: dict[tuple[LoopPhase, Event], LoopPhase] = {
-    (_P.HANDOVER, _E.FEEDBACK): _P.SEARCH,
-    (_P.HANDOVER, _E.FAULT): _P.STOP,
-    (_P.HANDOVER, _E.HARD_FAULT): _P.STOP,
-    (_P.SEARCH, _E.DETECTED): _P.RETURN,
-    (_P.SEARCH, _E.AT_TARGET): _P.SETTLE,
-    (_P.SEARCH, _E.FAULT): _P.BRAKE,
-    (_P.SEARCH, _E.HARD_FAULT): _P.STOP,
-    (_P.RETURN, _E.AT_TARGET): _P.SETTLE,
-    (_P.RETURN, _E.FAULT): _P.BRAKE,
-    (_P.RETURN, _E.HARD_FAULT): _P.STOP,
-    (_P.SETTLE, _E.SETTLED): _P.STOP,
-    (_P.SETTLE, _E.FAULT): _P.BRAKE,
-    (_P.SETTLE, _E.HARD_FAULT): _P.STOP,
-    (_P.BRAKE, _E.SETTLED): _P.STOP,
-    (_P.BRAKE, _E.BRAKE_OVER): _P.STOP,
-    (_P.BRAKE, _E.HARD_FAULT): _P.STOP,
-}
-
-
-def next_phase(phase: LoopPhase, event: Event) -> LoopPhase:
-    """The phase after ``event`` in ``phase`` (:data:`TRANSITIONS`; unchanged when not listed)."""
-    return TRANSITIONS.get((phase, event), phase)
 
 
 @dataclass
@@ -183,20 +122,8 @@ class LoopOutcome:
         return self.cycles * self.period_s / self.wall_s if self.wall_s > 0 else 0.0
 
     def stats_us(self) -> dict[str, float]:
-        """Compute time and lateness statistics [µs]."""
-        c = self.compute_ns / 1e3
-        lat = self.lateness_ns / 1e3
-        if len(c) == 0:
-            return {}
-        return {
-            "compute_median_us": float(np.median(c)),
-            "compute_p99_us": float(np.percentile(c, 99)),
-            "compute_max_us": float(np.max(c)),
-            "lateness_p50_us": float(np.median(lat)),
-            "lateness_p99_us": float(np.percentile(lat, 99)),
-            "lateness_p999_us": float(np.percentile(lat, 99.9)),
-            "lateness_max_us": float(np.max(lat)),
-        }
+        """Compute time and lateness statistics [µs] (:func:`control.pacing.timing_stats_us`)."""
+        return timing_stats_us(self.compute_ns, self.lateness_ns)
 
 
 class ControlLoop:
@@ -238,7 +165,8 @@ class ControlLoop:
         self.actuator: Actuator = actuator if actuator is not None else TorqueActuator()
         #: the arm moves under the torques: track it, and brake it on a controlled stop
         self._moves = self.actuator.enables_drives
-        self.stop_requested = False
+        #: Ctrl-C/SIGTERM (control.pacing.StopRequest): a controlled stop at the next cycle
+        self.stop = StopRequest()
         self._rt: RealtimeContext | None = None
         c = cfg.control
         self.period_ns = c.period_ns
@@ -275,9 +203,8 @@ class ControlLoop:
         c = cfg.control
         self.phase = LoopPhase.HANDOVER
         self.compute_ns = np.zeros(self.max_cycles, dtype=np.int64)
-        self.lateness_ns = np.zeros(self.max_cycles, dtype=np.int64)
+        self.pacer = Pacer(self.pacing, c.period_ns, c.spin_ns, self.max_cycles)
         self._collect_ns = int(c.period_ns * c.realtime_collect_fraction)
-        self._spin_ns = c.spin_ns
         self._lead_s = c.delay_compensation_cycles * self.period_s
         self._watch_sensor_hb = cfg.sensor.heartbeat_ms > 0
         self._max_age = self.safety.limits.watchdog_cycles
@@ -291,7 +218,6 @@ class ControlLoop:
         self._on_at_start = False
         self._settle = SettleWindow(c.settle_cycles, c.settle_speed_mps, self.period_s)
         self._reason: StopReason | None = None
-        self._misses = 0
         self._max_err = 0.0
         self._detect_cycle = -1
         self._start_cycle = -1
@@ -342,21 +268,19 @@ class ControlLoop:
         Inside :meth:`realtime` when that was entered, else in a realtime context of its own."""
         if self._rt is not None:
             return self._run(self._rt.features)
-        with self.realtime():
-            assert self._rt is not None
-            return self._run(self._rt.features)
+        with self.realtime() as rt:
+            return self._run(rt.features)
 
     @contextlib.contextmanager
-    def realtime(self) -> Iterator[None]:
+    def realtime(self) -> Iterator[RealtimeContext]:
         """The trial's real-time measures (:class:`~control.pacing.RealtimeContext`: GC
         collected and frozen, memory locked, priority, CPU). Enter it before bring-up enables
         the drives, so that its slow set-up (a full collection, locking every page) never
         leaves enabled drives without SYNC for their communication timeout."""
         c = self.cfg.control
-        with RealtimeContext(c.rt_priority, c.lock_memory, c.cpu) as rt:
-            self._rt = rt
+        with RealtimeContext(c.rt_priority, c.lock_memory, c.cpu) as self._rt:
             try:
-                yield
+                yield self._rt
             finally:
                 self._rt = None
 
@@ -364,7 +288,7 @@ class ControlLoop:
         """Before the first SYNC: drain bring-up's frames, start the safety clocks, log the
         start. Returns the first deadline [monotonic ns]."""
         self.fb.drain_stale()
-        t0_ns = time.monotonic_ns() + self.period_ns
+        t0_ns = self.pacer.start()
         self.safety.reset(0, t0_ns)
         #: the coin is under the sensor from the start: no rising edge will tell where it
         #: is, the falling edge will (SEARCH goes on until the sensor switches off)
@@ -382,22 +306,18 @@ class ControlLoop:
 
     def _run(self, rt_features: list[str]) -> LoopOutcome:
         wall_start = time.monotonic()
-        deadline = self._begin()
+        self._begin()
         period_ns = self.period_ns
-        realtime = self.pacing is Pacing.REALTIME
+        pacer, stop = self.pacer, self.stop
         cycle = 0
         while cycle < self.max_cycles:
             ts_ns = cycle * period_ns
-            if realtime:
-                deadline, self.lateness_ns[cycle], skipped = wait_for_deadline(
-                    deadline, self._spin_ns, period_ns
-                )
-                self._misses += skipped  # fell behind: re-anchored, the missed ones counted
+            pacer.wait(cycle)
             if not self._send(self._sync_msg, cycle, ts_ns):
                 break
-            self.fb.collect(cycle, ts_ns, deadline + self._collect_ns)
+            self.fb.collect(cycle, ts_ns, pacer.deadline_ns + self._collect_ns)
             self._t_start_ns = time.perf_counter_ns()
-            if self.stop_requested:
+            if stop.requested:
                 self.safety.trip(StopReason.INTERRUPTED, cycle)
             self.safety.check_comms(cycle, time.monotonic_ns(), self._watch_sensor_hb)
             if self.phase is LoopPhase.HANDOVER:
@@ -406,13 +326,11 @@ class ControlLoop:
                     break  # a fault before the trial began
                 if self.phase is LoopPhase.HANDOVER:
                     cycle += 1
-                    deadline += period_ns
+                    pacer.next(count_overrun=False)
                     continue
             self._step(cycle, ts_ns)
-            if realtime and time.monotonic_ns() > deadline + period_ns:
-                self._misses += 1
             cycle += 1
-            deadline += period_ns
+            pacer.next()
             if self.phase is LoopPhase.STOP:
                 break
         return self._finish(cycle, wall_start, rt_features)
@@ -667,41 +585,13 @@ class ControlLoop:
             handover_sva=ref.handover_sva,
             return_duration_s=float(getattr(ref.returner, "duration_s", math.nan)),
             max_tracking_error_m=self._max_err,
-            deadline_misses=self._misses,
+            deadline_misses=self.pacer.misses,
             bad_frames=self.fb.bad_frames,
             final_x_m=(float(ct.x_m[0]), float(ct.x_m[1])),
             final_q_rad=(self.fb.q_rad[0], self.fb.q_rad[1]),
             compute_ns=self.compute_ns[:cycle].copy(),
-            lateness_ns=self.lateness_ns[:cycle].copy(),
+            lateness_ns=self.pacer.lateness_ns[:cycle].copy(),
             rt_features=tuple(rt_features),
             wall_s=time.monotonic() - wall_start,
             period_s=self.period_s,
         )
-
-    @contextlib.contextmanager
-    def interruptible(self) -> Iterator[None]:
-        """A context in which SIGINT/SIGTERM request a controlled stop instead of raising.
-
-        Only in the main thread of a process that does not ignore SIGINT (the CLI's own):
-        elsewhere (a Dask worker's thread, a campaign's worker process) it changes nothing
-        and whoever owns the process decides when the trial stops."""
-        import signal
-        import threading
-
-        if (
-            threading.current_thread() is not threading.main_thread()
-            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN
-        ):
-            yield
-            return
-
-        def handler(signum: int, frame: object) -> None:
-            self.stop_requested = True
-
-        old_int = signal.signal(signal.SIGINT, handler)
-        old_term = signal.signal(signal.SIGTERM, handler)
-        try:
-            yield
-        finally:
-            signal.signal(signal.SIGINT, old_int)
-            signal.signal(signal.SIGTERM, old_term)

@@ -1,5 +1,8 @@
-"""How the cycle is paced: SYNC on absolute realtime deadlines or in lockstep, and the optional
-real-time measures (SCHED_FIFO, mlockall, CPU affinity, frozen GC) for the duration of a trial.
+"""How the cycle is paced and interrupted: SYNC on absolute realtime deadlines or in lockstep
+(:class:`Pacer`), the optional real-time measures (SCHED_FIFO, mlockall, CPU affinity, frozen
+GC) for the duration of a trial (:class:`RealtimeContext`), and the controlled stop that
+Ctrl-C/SIGTERM request (:class:`StopRequest`: the signal handler only sets a flag, the cycle
+reads it).
 """
 
 from __future__ import annotations
@@ -9,8 +12,13 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import signal
+import threading
 import time
+from collections.abc import Iterator
 from enum import Enum
+
+import numpy as np
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
@@ -40,6 +48,97 @@ def wait_for_deadline(deadline_ns: int, spin_ns: int, period_ns: int) -> tuple[i
         deadline_ns += skipped * period_ns
         lateness -= skipped * period_ns
     return deadline_ns, lateness, skipped
+
+
+class Pacer:
+    """The cycle's clock: REALTIME waits for the absolute deadline t0 + k·period before SYNC k
+    (:func:`wait_for_deadline`) and records each cycle's lateness and the deadlines missed;
+    LOCKSTEP goes at once (no deadline, nothing recorded). Preallocated for max_cycles."""
+
+    def __init__(self, pacing: Pacing, period_ns: int, spin_ns: int, max_cycles: int) -> None:
+        self.realtime = pacing is Pacing.REALTIME
+        self.period_ns = period_ns
+        self.spin_ns = spin_ns
+        #: per cycle (realtime): SYNC sent minus its deadline [ns]; 0 in lockstep
+        self.lateness_ns = np.zeros(max_cycles, dtype=np.int64)
+        self.misses = 0
+        #: the current cycle's deadline [monotonic ns]
+        self.deadline_ns = 0
+
+    def start(self) -> int:
+        """The first deadline [monotonic ns]: one period from now."""
+        self.deadline_ns = time.monotonic_ns() + self.period_ns
+        return self.deadline_ns
+
+    def wait(self, cycle: int) -> None:
+        """Before SYNC ``cycle``: its deadline (a loop that fell behind re-anchors on the
+        latest deadline it missed and counts the missed ones)."""
+        if self.realtime:
+            self.deadline_ns, self.lateness_ns[cycle], skipped = wait_for_deadline(
+                self.deadline_ns, self.spin_ns, self.period_ns
+            )
+            self.misses += skipped
+
+    def next(self, count_overrun: bool = True) -> None:
+        """After a cycle: the next deadline; ``count_overrun``: a cycle that ran past it is a
+        deadline miss."""
+        if (
+            count_overrun
+            and self.realtime
+            and time.monotonic_ns() > self.deadline_ns + self.period_ns
+        ):
+            self.misses += 1
+        self.deadline_ns += self.period_ns
+
+
+def timing_stats_us(compute_ns: np.ndarray, lateness_ns: np.ndarray) -> dict[str, float]:
+    """Compute time and lateness statistics [µs] of a trial's cycles (empty: no cycle)."""
+    c = compute_ns / 1e3
+    lat = lateness_ns / 1e3
+    if len(c) == 0:
+        return {}
+    return {
+        "compute_median_us": float(np.median(c)),
+        "compute_p99_us": float(np.percentile(c, 99)),
+        "compute_max_us": float(np.max(c)),
+        "lateness_p50_us": float(np.median(lat)),
+        "lateness_p99_us": float(np.percentile(lat, 99)),
+        "lateness_p999_us": float(np.percentile(lat, 99.9)),
+        "lateness_max_us": float(np.max(lat)),
+    }
+
+
+class StopRequest:
+    """A controlled stop asked for from outside the cycle, which reads :attr:`requested` once
+    per cycle: by Ctrl-C/SIGTERM inside :meth:`interruptible`, or by setting it."""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    @contextlib.contextmanager
+    def interruptible(self) -> Iterator[None]:
+        """A context in which SIGINT/SIGTERM request a controlled stop instead of raising.
+
+        Only in the main thread of a process that does not ignore SIGINT (the CLI's own):
+        elsewhere (a Dask worker's thread, a campaign's worker process) it changes nothing
+        and whoever owns the process decides when the trial stops."""
+        if (
+            threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        ):
+            yield
+            return
+
+        def handler(signum: int, frame: object) -> None:
+            self.requested = True  # only the flag: the cycle stops in a controlled way
+
+        old_int = signal.signal(signal.SIGINT, handler)
+        old_term = signal.signal(signal.SIGTERM, handler)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, old_int)
+            signal.signal(signal.SIGTERM, old_term)
 
 
 #: a full collection before every this many trials of a process (young generations between)

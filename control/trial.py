@@ -284,11 +284,11 @@ def run_controller(
     bring = BringUp(cfg, bus, out_sink, network)
     # interruptible also over bring-up and shutdown: a signal never cuts them short; the
     # realtime set-up (GC, memory locking) before the drives are enabled
-    with loop.interruptible(), loop.realtime():
+    with loop.stop.interruptible(), loop.realtime():
         try:
             bring.start(enable=act.enables_drives, before_enable=before_enable)
             loop.sensor_on = bring.sensor_on_at_start
-            if loop.stop_requested:
+            if loop.stop.requested:
                 raise KeyboardInterrupt
             outcome = loop.run()
         finally:

@@ -345,7 +345,7 @@ def test_ctrl_c_mid_trial_is_a_controlled_stop(
 def test_dry_run_sends_zero_torque_never_enables_and_records_what_it_would_command(
     sim_bus: BusSpec, tmp_path: Path
 ) -> None:
-    from control.loop import DRY_RUN_NOTE
+    from control.actuator import DRY_RUN_NOTE
     from tools.recording.mcap_read import read_mcap
 
     out = tmp_path / "dry.mcap"
