@@ -164,7 +164,7 @@ def _sample_messages(n_cycles: int) -> list[tuple[str, int, bytes]]:
     def emit(topic: str, ts_ns: int, msg: dict[str, Any]) -> None:
         out.append((topic, ts_ns, json.dumps(msg, separators=(",", ":")).encode()))
 
-    from control.plans import path_from_config
+    from control.path_setup import path_from_config
 
     enc = TrialEncoder(
         CFG, META, ArmFrames.from_config(CFG), path_from_config(CFG.path), 10_000_000, emit

@@ -11,15 +11,20 @@ Modules (one concept each):
   :class:`~control.safety.SafetyMonitor`;
 - :mod:`control.bringup`: CANopen bring-up and shutdown (:class:`~control.bringup.BringUp`);
 - :mod:`control.loop`: the cycle as a phase machine (:class:`~control.loop.ControlLoop`,
-  :class:`~control.loop.LoopPhase`, :data:`~control.loop.TRANSITIONS`,
-  :class:`~control.loop.LoopOutcome`);
-- :mod:`control.pacing`: realtime or lockstep SYNC (:class:`~control.pacing.Pacing`) and the
-  real-time measures of a trial;
+  :class:`~control.loop.LoopOutcome`); :mod:`control.phases`: its phases and the one
+  transition table (:class:`~control.phases.LoopPhase`, :data:`~control.phases.TRANSITIONS`);
+- :mod:`control.pacing`: realtime or lockstep SYNC (:class:`~control.pacing.Pacing`,
+  :class:`~control.pacing.Pacer`), the real-time measures of a trial and the controlled stop
+  Ctrl-C/SIGTERM request (:class:`~control.pacing.StopRequest`);
 - :mod:`control.feedback`: the frames of one SYNC decoded into the controller's feedback;
 - :mod:`control.settle`: at-rest detection over a window of cycles;
 - :mod:`control.actuator`: what the torques do — the drives, or a dry run;
-- :mod:`control.trial`: validate and plan a trial, then run it over a bus
-  (:func:`~control.trial.prepare_trial`, :func:`~control.trial.run_controller`);
+- :mod:`control.plans`: what a search runs — a :class:`~control.plans.LinePlan` or an
+  :class:`~control.plans.AreaPlan`, told apart once by :func:`~control.plans.plan_search` —
+  and the typed coin (:class:`~control.plans.CoinOnPath`, :class:`~control.plans.CoinInPlane`);
+- :mod:`control.trial`: the one plan path of a trial (:func:`~control.trial.plan_trial`:
+  configuration + robot + policy + coin → :class:`~control.trial.TrialPlan`), then run it over
+  a bus (:func:`~control.trial.run_controller`);
 - :mod:`control.telemetry`: what the loop tells the outside world (non-blocking sinks).
 
 ``control`` imports ``drivers`` and ``planner`` only, never ``sim``: it talks to the

@@ -24,6 +24,14 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 import numpy.typing as npt
 
+from control.path_setup import (
+    RADIUS_OPTIMAL,
+    Box,
+    path_box_m,
+    path_from_config,
+    return_limits,
+    search_profile,
+)
 from drivers.config import PathConfig, SeekerConfig
 from drivers.errors import ConfigError, TrialError
 from planner.cost import total_time_s
@@ -34,29 +42,21 @@ from planner.optimizer import optimize
 from planner.path_returns import StraightReturn
 from planner.paths import (
     CurvatureSpeedLimit,
-    LinePath,
     Path,
     RasterPath,
-    fillet_polyline,
-    raster,
     speed_limit_mps,
 )
-from planner.policies import Policy, parse_policy, plan
+from planner.policies import Policy, parse_policy
 from planner.profiles import Profile
-from planner.returns import ReturnModel, RuckigReturn
+from planner.returns import RuckigReturn
 from planner.runout import runout_m
-from planner.solve import Solver, solve
 
 if TYPE_CHECKING:  # the arm model is the caller's (control.trial); planning needs none
     from drivers.robot import Robot
 
 FloatArray = npt.NDArray[np.float64]
-Box = tuple[float, float, float, float]
 XY = tuple[float, float]
 
-#: the trial policy that runs the planner's optimum for the finite sensing radius and the
-#: Ruckig return (issue 7 item 5) instead of the paper's closed form
-RADIUS_OPTIMAL = "radius-optimal"
 #: detection instants sampled by the runout check
 RUNOUT_SAMPLES = 101
 #: the search paths a trial runs (polyline: planned by ``seeker plan --path polyline`` only)
@@ -109,88 +109,6 @@ class Placement:
     coin_xy_m: tuple[float, float]
     predicted_total_time_s: float
     predicted_detect_time_s: float
-
-
-def path_from_config(cfg: SeekerConfig | PathConfig, sensing_radius_m: float | None = None) -> Path:
-    """The planner path of the configuration.
-
-    kind "line": path.start_m → path.end_m; "raster": passes over path.raster_origin_m +
-    raster_size_m, extended path.raster_lead_in_m below it, spacing path.raster_spacing_m
-    (0: from the sensing radius, sensor.sensing_radius_m of ``cfg``); "polyline":
-    path.polyline_m with path.fillet_radius_m. A bare PathConfig of a raster needs
-    ``sensing_radius_m``.
-    """
-    p = cfg.path if isinstance(cfg, SeekerConfig) else cfg
-    if isinstance(cfg, SeekerConfig) and sensing_radius_m is None:
-        sensing_radius_m = cfg.sensor.sensing_radius_m
-    try:
-        if p.kind == "line":
-            return LinePath(p.start_m, p.end_m)
-        if p.kind == "raster":
-            if sensing_radius_m is None:
-                raise ConfigError("sensor.sensing_radius_m", None, "needed to plan a raster")
-            (x0, y0), (w, h) = p.raster_origin_m, p.raster_size_m
-            lead = p.raster_lead_in_m
-            return raster((x0, y0 - lead), (w, h + lead), sensing_radius_m, p.raster_spacing_m)
-        if p.kind == "polyline":
-            return fillet_polyline(p.polyline_m, p.fillet_radius_m)
-    except PlanningError as exc:
-        key = _PATH_KEYS.get(p.kind, "path.kind")
-        if p.kind == "polyline" and "fillet" in str(exc):
-            key = "path.fillet_radius_m"
-        raise ConfigError(key, getattr(p, key.removeprefix("path.")), str(exc)) from None
-    raise ConfigError("path.kind", p.kind, "line, raster or polyline")
-
-
-#: the key a path the planner refuses is named by
-_PATH_KEYS = {"line": "path.end_m", "raster": "path.raster_size_m", "polyline": "path.polyline_m"}
-
-
-def return_limits(cfg: SeekerConfig) -> RuckigReturn:
-    """The Ruckig return limits of the configuration (used by controller and prediction)."""
-    r = cfg.ret
-    return RuckigReturn(r.speed_mps, r.accel_mps2, r.jerk_mps3)
-
-
-def search_profile(cfg: SeekerConfig, policy: str) -> Profile:
-    """The search profile a line trial of ``policy`` runs: the paper's closed form, or for
-    :data:`RADIUS_OPTIMAL` the optimizer's profile for the Ruckig return limits and the sensing
-    offset (cfg.control.detect_offset_m). PlanningError for an unknown policy."""
-    return profile_for(
-        policy,
-        cfg.path.search_length_m,
-        cfg.path.accel_mps2,
-        return_limits(cfg),
-        cfg.control.detect_offset_m,
-    )
-
-
-def profile_for(
-    policy: str, length_m: float, accel_mps2: float, returns: ReturnModel, offset_m: float
-) -> Profile:
-    """The profile of ``policy`` for these values (what :func:`search_profile` runs for a
-    configuration; ``seeker plan`` calls it with its options)."""
-    if policy == RADIUS_OPTIMAL:
-        return solve(
-            Policy.OPTIMAL,
-            length_m,
-            accel_mps2,
-            return_model=returns,
-            sensor_radius_m=offset_m,
-            solver=Solver.NUMERIC,
-        )[0]
-    return plan(parse_policy(policy), length_m, accel_mps2)
-
-
-def path_box_m(path: Path) -> Box:
-    """Bounding box (x_min, y_min, x_max, y_max) [m] of the path."""
-    pts = path.points_m(201)
-    return (
-        float(pts[:, 0].min()),
-        float(pts[:, 1].min()),
-        float(pts[:, 0].max()),
-        float(pts[:, 1].max()),
-    )
 
 
 # --------------------------------------------------------------------------- the line

@@ -13,15 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from control.plans import (
-    RADIUS_OPTIMAL,
-    LinePlan,
-    path_from_config,
-    plan_search,
-    return_limits,
-    search_kind,
-    search_profile,
-)
+from control.path_setup import RADIUS_OPTIMAL, path_from_config, return_limits, search_profile
+from control.plans import LinePlan, plan_search, search_kind
 from drivers.config import SeekerConfig, load_config
 from drivers.errors import ConfigError
 from planner.cost import expected_time_s

@@ -7,7 +7,7 @@ import pinocchio as pin
 import pytest
 
 from control.computed_torque import ComputedTorque, CtStatus, torque_envelope
-from control.plans import path_from_config
+from control.path_setup import path_from_config
 from drivers.config import PathConfig, SeekerConfig
 from drivers.errors import TrialError
 from drivers.robot import load_robot

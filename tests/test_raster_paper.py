@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from control.plans import RADIUS_OPTIMAL, return_limits, search_profile
+from control.path_setup import RADIUS_OPTIMAL, return_limits, search_profile
 from control.reference import Phase, ReferenceStreamer
 from drivers.config import SeekerConfig
 from planner.cost import expected_time_s

@@ -175,7 +175,7 @@ def make_targets(n: int, length_m: float, seed: int, grid: bool) -> list[float]:
 def parse_policies(text: str) -> tuple[str, ...]:
     """Comma-separated policy names: planner.policies.Policy, or radius-optimal (the planner's
     optimum for the sensing radius and the Ruckig return, control.trial.RADIUS_OPTIMAL)."""
-    from control.plans import RADIUS_OPTIMAL
+    from control.path_setup import RADIUS_OPTIMAL
     from planner.policies import Policy
 
     names = tuple(p.strip() for p in text.split(",") if p.strip())
@@ -505,7 +505,7 @@ def load_plan(out_dir: str | Path) -> CampaignPlan:
 def model_for(cfg: SeekerConfig) -> tuple[Any, float]:
     """(return model, detection offset [m]) of the controller's own prediction
     (control.trial: the Ruckig return limits of cfg.ret, cfg.control.detect_offset_m)."""
-    from control.plans import return_limits
+    from control.path_setup import return_limits
 
     return return_limits(cfg), cfg.control.detect_offset_m
 
@@ -544,7 +544,7 @@ def summarise(
         from tools.report.raster import summarise_area
 
         return summarise_area(rows, plan, cfg)
-    from control.plans import search_profile
+    from control.path_setup import search_profile
     from planner.cost import expected_time_s, total_times_s
 
     ret, radius = model_for(cfg)

@@ -25,7 +25,7 @@ RETURNS = ("ideal", "ruckig")
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from control.plans import RADIUS_OPTIMAL
+    from control.path_setup import RADIUS_OPTIMAL
     from planner.policies import Policy
 
     parser.add_argument(
@@ -172,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_line(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
     """The search interval 0..L: closed-form policies or the optimizer."""
-    from control.plans import RADIUS_OPTIMAL, profile_for
+    from control.path_setup import RADIUS_OPTIMAL, profile_for
     from planner.cost import expected_time_s
     from planner.errors import PlanningError
     from planner.policies import Policy, plan
@@ -355,7 +355,7 @@ def _path_for(args: argparse.Namespace, cfg: Any) -> tuple[Any, dict[str, Any]]:
     --raster-size/--spacing applied; a line of --length along path.start_m -> end_m)."""
     from dataclasses import replace
 
-    from control.plans import path_from_config
+    from control.path_setup import path_from_config
     from planner.paths import LinePath, RasterPath
 
     pc = cfg.path

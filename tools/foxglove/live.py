@@ -162,7 +162,7 @@ class SimLiveView:
         address: str,
         rate_hz: float = 50.0,
     ) -> None:
-        from control.plans import path_from_config
+        from control.path_setup import path_from_config
         from tools.foxglove.arm_frames import ArmFrames
 
         self._sim = simulator

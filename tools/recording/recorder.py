@@ -121,7 +121,7 @@ def _check_options(
 
 
 def _config_path(cfg: SeekerConfig) -> PlanPath:
-    from control.plans import path_from_config
+    from control.path_setup import path_from_config
 
     return path_from_config(cfg.path, cfg.sensor.sensing_radius_m)
 

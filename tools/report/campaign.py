@@ -168,7 +168,7 @@ def fig3b_total_times(
     """Total time against coin position with the model's curves (paper Fig. 3b)."""
     import numpy as np
 
-    from control.plans import search_profile
+    from control.path_setup import search_profile
     from planner.cost import total_times_s
 
     plt = _plt()
