@@ -36,8 +36,6 @@ def _trial(*args: str) -> subprocess.Popen[str]:
     )
 
 
-
-
 def _sim_children(parent: int) -> list[tuple[int, list[str]]]:
     """(pid, argv) of the `seeker sim` processes whose parent is ``parent``."""
     out = []
@@ -232,3 +230,58 @@ def test_real_hardware_prompt_without_an_operator_is_one_line_and_exit_2(tmp_pat
     assert PROMPT in lines[0], r.stderr  # asked once the bring-up checks had passed
     assert len(lines) == 2 and lines[1].startswith("seeker trial: error: no operator"), r.stderr
     assert r.stdout == ""
+
+
+def _real_hardware_args(tmp_path: Path, path: str) -> list[str]:
+    """`seeker trial` options of a real-hardware trial (``sim_control.node_id = 0``: no
+    staging, the operator's prompt) on the line or the raster, the embedded simulator
+    posing as the hardware."""
+    if path == "line":
+        real = _real_hardware_toml(tmp_path, ROOT / "configs" / "sim.toml", "real.toml")
+        return ["--coin", "0.3", "--config", str(real)]
+    real = tmp_path / "real-raster.toml"
+    text = (ROOT / "configs" / "raster.toml").read_text(encoding="utf-8")
+    real.write_text(text + "\n[sim_control]\nnode_id = 0\n", encoding="utf-8")
+    return ["--coin-xy", "0.01,0.41", "--config", str(real)]
+
+
+def test_the_raster_prompt_without_an_operator_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    """Issue 22: the raster trial asks through the same prompt as the line (an ended stdin
+    was an EOFError there)."""
+    r = _trial_stdin(None, *_real_hardware_args(tmp_path, "raster"))
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr and "EOFError" not in r.stderr, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert PROMPT in lines[0] and "(0.0100, 0.4100) m" in lines[0], r.stderr
+    assert len(lines) == 2 and lines[1].startswith("seeker trial: error: no operator"), r.stderr
+    assert r.stdout == ""
+
+
+@pytest.mark.parametrize("path", ["line", "raster"])
+def test_ctrl_c_at_the_prompt_aborts_with_nothing_enabled(tmp_path: Path, path: str) -> None:
+    """Ctrl-C while the operator is asked (line or raster: the one prompt): exit 130, one
+    line, no traceback, no trial result."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "trial", *_real_hardware_args(tmp_path, path)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        assert proc.stderr is not None
+        first = proc.stderr.readline()  # blocks until the prompt (after bring-up's checks)
+        assert PROMPT in first, first
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert lines == ["seeker trial: interrupted"], err
+    assert out == ""
