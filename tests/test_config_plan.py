@@ -15,8 +15,9 @@ import pytest
 
 from control.path_setup import RADIUS_OPTIMAL, path_from_config, return_limits, search_profile
 from control.plans import LinePlan, plan_search, search_kind
-from drivers.config import SeekerConfig, load_config
+from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
+from drivers.validation import load_config
 from planner.cost import expected_time_s
 from planner.runout import runout_m
 from tools.cli import argtypes as at

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from control.plans import CoinInPlane, plan_area, random_coins_m
-from drivers.config import load_config
+from drivers.validation import load_config
 from tools.recording.mcap_read import read_mcap
 from tools.trial.runner import TrialRequest, run_trial
 

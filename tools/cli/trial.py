@@ -18,6 +18,7 @@ from tools.cli import argtypes as at
 if TYPE_CHECKING:
     from control.plans import Coin, SearchPlan
     from control.trial import TrialPlan
+    from tools.recording.recorder import Publisher
 
 HELP = "run one search trial: bring-up, optimal search, Ruckig return, safety (1 kHz)"
 
@@ -165,19 +166,19 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
-        return _run(args)
+        return _run(args, live)
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, live: Publisher | None = None) -> int:
     import sys
     from dataclasses import replace
 
     from control.loop import Pacing
     from control.plans import search_kind
     from control.trial import plan_trial
-    from drivers.config import validate
     from drivers.errors import ConfigError
     from drivers.robot import load_robot
+    from drivers.validation import validate
     from tools.cli.busopts import config_from_args, trial_bus
     from tools.trial.runner import TrialRequest, run_trial
 
@@ -209,7 +210,7 @@ def _run(args: argparse.Namespace) -> int:
         sim_config_path=args.sim_config,
         twin=args.twin,
     )
-    result = run_trial(req, config_path=args.config, prompt=operator_prompt)
+    result = run_trial(req, config_path=args.config, prompt=operator_prompt, live=live)
     assert result.plan is not None
     d = {**result.to_json_dict(), **search.report_fields()}
     print(json.dumps(d) if args.json else _text(d, result.plan))
