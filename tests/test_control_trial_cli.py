@@ -275,7 +275,8 @@ def test_ctrl_c_at_the_prompt_aborts_with_nothing_enabled(tmp_path: Path, path: 
         first = proc.stderr.readline()  # blocks until the prompt (after bring-up's checks)
         assert PROMPT in first, first
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
+        proc.wait(timeout=60)  # stdin stays open: the interrupt, not an ended stdin, stops it
+        out, err = proc.communicate(timeout=10)
     finally:
         if proc.poll() is None:
             proc.kill()

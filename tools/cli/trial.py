@@ -264,9 +264,10 @@ def operator_prompt(text: str) -> None:
 
     from drivers.errors import TrialError
 
-    print(text, file=sys.stderr, flush=True)
+    # Ctrl-C raises from the moment the operator can see the question
     old = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
+        print(text, file=sys.stderr, flush=True)
         input()
     except EOFError:
         raise TrialError(
