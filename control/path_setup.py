@@ -10,17 +10,24 @@ from __future__ import annotations
 from drivers.config import PathConfig, SeekerConfig
 from drivers.errors import ConfigError
 from planner.errors import PlanningError
+from planner.names import RADIUS_OPTIMAL
 from planner.paths import LinePath, Path, fillet_polyline, raster
 from planner.policies import Policy, parse_policy, plan
 from planner.profiles import Profile
 from planner.returns import ReturnModel, RuckigReturn
 from planner.solve import Solver, solve
 
-Box = tuple[float, float, float, float]
+__all__ = [
+    "RADIUS_OPTIMAL",
+    "Box",
+    "path_box_m",
+    "path_from_config",
+    "profile_for",
+    "return_limits",
+    "search_profile",
+]
 
-#: the trial policy that runs the planner's optimum for the finite sensing radius and the
-#: Ruckig return (issue 7 item 5) instead of the paper's closed form
-RADIUS_OPTIMAL = "radius-optimal"
+Box = tuple[float, float, float, float]
 
 
 def path_from_config(cfg: SeekerConfig | PathConfig, sensing_radius_m: float | None = None) -> Path:

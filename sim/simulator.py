@@ -18,21 +18,19 @@ the wire and in the in-process twin (tools/trial/twin.py). :class:`FrameLoss` is
 frame-loss fault of the bus model that starts at the first commanded torque, for the same
 reason.
 
-:func:`run_embedded` serves the socketcand bus with the simulator attached in-process (the
-default of ``seeker sim``); :meth:`Simulator.attach` joins another bus (e.g. ``socketcan`` on
-``vcan0``) with a receive thread.
+:func:`sim.embedded.run_embedded` serves the socketcand bus with the simulator attached
+in-process (the default of ``seeker sim``); :meth:`Simulator.attach` joins another bus (e.g.
+``socketcan`` on ``vcan0``) with a receive thread.
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import math
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from types import TracebackType
 from typing import Any, Protocol
 
 import can
@@ -42,13 +40,12 @@ from drivers.cia402 import DriveState
 from drivers.config import SeekerConfig
 from drivers.eds import node_id_of, object_dictionary, render_eds
 from drivers.errors import BusError, FrameError, TrialError
+from drivers.foreign import GuardedBus, OwnFrames
 from drivers.nmt import HEARTBEAT_BASE, NMT_COB_ID, decode_nmt
 from drivers.robot import Robot, load_robot
 from drivers.sdo import eds_path as _eds_file
 from drivers.validation import validate
-from sim.arbitration import ArbitrationSettings
 from sim.arm import ArmSim
-from sim.bus_server import BusServer
 from sim.drive import DriveFault, SimDrive
 from sim.node import SimNode, load_od
 from sim.sensor import InductiveSensor
@@ -57,6 +54,7 @@ from sim.sim_control import SimControlNode, TrueState
 log = logging.getLogger(__name__)
 
 _SDO_RX = 0x600
+_SDO_TX = 0x580
 #: wall-clock housekeeping period (heartbeats when idle, communication-loss watchdog) [s]
 TICK_S = 0.01
 
@@ -393,7 +391,10 @@ class Simulator:
                 log.exception("simulator tick failed")
 
     def attach(self, bus: can.BusABC) -> None:
-        """Join a foreign bus: connect, then receive in a thread and tick on the wall clock."""
+        """Join a foreign bus: connect, then receive in a thread and tick on the wall clock.
+        The bus is guarded (:class:`drivers.foreign.GuardedBus`): whatever the interface
+        echoes of the nodes' own frames (udp_multicast all of them) never reaches them."""
+        bus = GuardedBus(bus, OwnFrames(replies={_SDO_RX + n: _SDO_TX + n for n in self._by_id}))
         self.connect(bus)
         self._running = True
         self._rx = threading.Thread(target=self._rx_loop, args=(bus,), name="sim-rx", daemon=True)
@@ -540,74 +541,3 @@ class Simulator:
                 sync_count=self.sync_count,
                 sensor_edges=len(self.sensor.edges),
             )
-
-
-class EmbeddedSimulator:
-    """A bus server with the simulator attached in-process (``seeker sim``'s default)."""
-
-    def __init__(self, server: BusServer, simulator: Simulator, bus: can.BusABC) -> None:
-        self.server = server
-        self.simulator = simulator
-        self._bus = bus
-
-    @property
-    def port(self) -> int:
-        return self.server.port
-
-    def stop(self) -> None:
-        """Stop the simulator's threads, detach it and stop the server."""
-        self.simulator.stop()
-        with contextlib.suppress(Exception):
-            self._bus.shutdown()
-        self.server.stop()
-
-    def __enter__(self) -> EmbeddedSimulator:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.stop()
-
-
-def run_embedded(
-    cfg: SeekerConfig,
-    host: str | None = None,
-    port: int | None = None,
-    *,
-    seed: int = 0,
-    mass_scale: float = 1.0,
-    friction_scale: float = 1.0,
-    frame_loss: FrameLoss | None = None,
-) -> EmbeddedSimulator:
-    """Start a socketcand bus server on host:port (defaults from cfg.bus; port 0 = any free
-    one) with the simulator attached through a local port. Raises BusError when the port is
-    taken. Stop it with ``.stop()`` (or use it as a context manager)."""
-    from sim.local_bus import LocalBus
-
-    server = BusServer(
-        cfg.bus.host if host is None else host,
-        cfg.bus.port if port is None else port,
-        channel=cfg.bus.channel,
-        bitrate=cfg.bus.bitrate,
-        seed=seed,
-        arbitration=ArbitrationSettings.from_config(cfg),
-    )
-    sim = Simulator(
-        cfg,
-        seed=seed,
-        mass_scale=mass_scale,
-        friction_scale=friction_scale,
-        bus_faults=server.set_faults,
-        frame_loss=frame_loss,
-    )
-    server.start()
-    local = server.attach_local("simulator")
-    bus = LocalBus(local)
-    local.on_frame = sim.handle  # synchronous, in the dispatch thread (replaces the queue)
-    sim.connect(bus)
-    sim.start_ticker()
-    return EmbeddedSimulator(server, sim, bus)

@@ -17,6 +17,7 @@ from dataclasses import field as dc_field
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
+import can
 from pydantic import AfterValidator, ConfigDict, Field, Strict
 from pydantic.dataclasses import dataclass
 
@@ -56,8 +57,6 @@ def _transmission_type(value: int) -> int:
 
 
 def _interface(value: str) -> str:
-    import can  # python-can's registry of interfaces (plugins included)
-
     if value and value not in can.interfaces.VALID_INTERFACES:
         raise ValueError("a python-can interface")
     return value
@@ -179,6 +178,15 @@ class BusConfig:
     bitrate: Bitrate = F(1_000_000, "nominal bitrate [bit/s] of the interface and every node")
     host: Str = F("127.0.0.1", "socketcand server host", min_length=1)
     port: Int = F(29536, "socketcand server TCP port", ge=1, le=65535)
+    listen_first_ms: Int = F(
+        300,
+        "how long a command that writes to the drives (seeker trial on a bus it joins, probe "
+        "--write) listens before its first frame [ms]; SYNC, NMT, RPDOs or SDO requests to "
+        "the configured nodes from another master in that window refuse the command (exit 2, "
+        "nothing sent); 0 = do not listen (only where no other master can be on the bus)",
+        ge=0,
+        le=10_000,
+    )
     kwargs: dict[str, Any] = Field(
         default_factory=dict,
         description="extra keyword arguments for can.Bus",

@@ -1,9 +1,10 @@
 """The bus options of the commands that open a bus: python-can's own, plus seeker's.
 
-``add_bus_arguments(parser)`` adds python-can's options exactly as ``can.cli`` defines them
-(``-i/--interface``, ``-c/--channel``, ``-b/--bitrate``, ``--fd``, ``--data-bitrate``,
-``--timing``, ``--bus-kwargs key=value ...``) and seeker's ``--host/--port`` (the socketcand
-server) and ``--config FILE``. ``bus_spec_from_args(args, cfg)`` resolves them against the
+:func:`tools.cli.args.bus_options.add_bus_arguments` adds python-can's options exactly as
+``can.cli`` defines them (``-i/--interface``, ``-c/--channel``, ``-b/--bitrate``, ``--fd``,
+``--data-bitrate``, ``--timing``, ``--bus-kwargs key=value ...``) and seeker's
+``--host/--port`` (the socketcand server) and ``--config FILE``.
+``bus_spec_from_args(args, cfg)`` resolves them against the
 configuration (command line > ``--config`` file > python-can's configuration > seeker's
 default bus, see :mod:`drivers.bus`); :func:`drivers.bus.open_bus` opens the result with
 ``can.cli.create_bus_from_namespace``.
@@ -15,7 +16,6 @@ import argparse
 from dataclasses import replace
 from typing import Any
 
-import can.cli
 from pydantic import ValidationError
 
 from drivers.bus import SOCKETCAND, BusSpec, bus_spec_from_config
@@ -35,29 +35,6 @@ _OPTIONS = {
     "bitrate": "--bitrate",
     "kwargs": "--bus-kwargs",
 }
-
-
-def add_bus_arguments(parser: argparse.ArgumentParser, *, with_config: bool = True) -> None:
-    """python-can's bus options (``can.cli.add_bus_arguments``), then --host/--port (and
-    --config FILE unless the command adds its own)."""
-    can.cli.add_bus_arguments(
-        parser,
-        group_title="CAN bus, python-can's options (default: seeker's socketcand bus on "
-        "127.0.0.1:29536, channel vcan0)",
-    )
-    g = parser.add_argument_group("socketcand server and configuration (seeker)")
-    g.add_argument(
-        "--host", default=None, help="socketcand server host (default 127.0.0.1; = host=...)"
-    )
-    g.add_argument(
-        "--port",
-        type=int,
-        default=None,
-        help="socketcand server TCP port (default 29536; = --bus-kwargs port=...; "
-        "seeker sim serving: 0 = any free port)",
-    )
-    if with_config:
-        g.add_argument("--config", default=None, metavar="FILE", help="seeker TOML configuration")
 
 
 def config_from_args(args: argparse.Namespace) -> SeekerConfig:
@@ -96,10 +73,13 @@ def bus_spec_from_args(
     interface: str | None = getattr(args, "interface", None)
     channel: str | None = getattr(args, "channel", None)
     bitrate: int | None = getattr(args, "bitrate", None)
-    host, port = _server(args, extra, any_port)
+    effective_interface = interface if interface is not None else bus.interface
+    # --bus-kwargs host=/port= name the socketcand server; for another interface they are
+    # its own keyword arguments (udp_multicast's port)
+    server_kwargs = extra if effective_interface in ("", SOCKETCAND) else {}
+    host, port = _server(args, server_kwargs, any_port)
     if bitrate is not None and bitrate <= 0:
         raise ConfigError("--bitrate", bitrate, "a positive bitrate in bit/s, e.g. 1000000")
-    effective_interface = interface if interface is not None else bus.interface
     if (host is not None or port is not None) and effective_interface not in ("", SOCKETCAND):
         raise ConfigError(
             "--host/--port",

@@ -1,4 +1,5 @@
-"""``seeker trial``: one search trial on the simulator (default) or a real arm.
+"""``seeker trial``: one search trial on the simulator (default) or a real arm, on the line or
+a raster: the configuration's search (control.trial.plan_trial) decides which coin it takes.
 
 Exit codes: 0 the trial completed (found, not found, or a dry run's course), 1 it stopped on
 a fault or came to rest off the coin (completed_off_target), 2 bad input (refused before
@@ -11,99 +12,20 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from typing import TYPE_CHECKING
+import signal
+import sys
+from dataclasses import replace
 
-from tools.cli import argtypes as at
-
-if TYPE_CHECKING:
-    from control.plans import Coin, SearchPlan
-    from control.trial import TrialPlan
-    from tools.recording.recorder import Publisher
-
-HELP = "run one search trial: bring-up, optimal search, Ruckig return, safety (1 kHz)"
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    from tools.cli.busopts import add_bus_arguments
-
-    parser.add_argument(
-        "--policy",
-        default="optimal",
-        help="optimal (default), bang-bang, certainty-equivalence or radius-optimal",
-    )
-    parser.add_argument(
-        "--coin",
-        default=None,
-        type=at.finite_float("m", "0.3"),
-        metavar="S",
-        help="coin position along the path [m], 0 .. path.search_length_m (line path; "
-        "default: the middle of the search interval)",
-    )
-    parser.add_argument(
-        "--pace",
-        choices=("lockstep", "realtime"),
-        default=None,
-        help="SYNC pacing (default: control.pace of the configuration)",
-    )
-    parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    parser.add_argument("--out", default=None, metavar="FILE.mcap", help="record the trial to MCAP")
-    at.add_live_argument(parser, "the trial's channels while it runs")
-    parser.add_argument(
-        "--dry-run",
-        action="store_true",
-        help="run everything but keep the drives disabled and command zero torque",
-    )
-    parser.add_argument(
-        "--seed", type=at.int_in(0, example="0"), default=0, help="seed of the embedded simulator"
-    )
-    sim = parser.add_mutually_exclusive_group()
-    sim.add_argument(
-        "--twin",
-        action="store_true",
-        help="run the simulator inside this process (the in-process digital twin: the same "
-        "frames and result, several times faster; not with bus options)",
-    )
-    sim.add_argument(
-        "--wire",
-        action="store_true",
-        help="run the embedded simulator as a `seeker sim` subprocess over socketcand "
-        "(the default)",
-    )
-    parser.add_argument(
-        "--sim-config",
-        default=None,
-        metavar="FILE",
-        help="the embedded simulator's own TOML configuration: it poses as that hardware "
-        "(default: --config); not with bus options",
-    )
-    add_bus_arguments(parser)
-    _area_arguments(parser)
-
-
-def _area_arguments(parser: argparse.ArgumentParser) -> None:
-    """``seeker trial`` options of the area search (issue 7)."""
-    g = parser.add_argument_group("raster (area) search")
-    g.add_argument(
-        "--path",
-        choices=("line", "raster"),
-        default=None,
-        help="search path (default: path.kind of the configuration; raster: the rectangle of "
-        "path.raster_origin_m/raster_size_m)",
-    )
-    g.add_argument(
-        "--coin-xy",
-        type=at.point("a point X,Y in m", "0.01,0.41"),
-        default=None,
-        metavar="X,Y",
-        help="raster: coin [m]",
-    )
-    g.add_argument(
-        "--coin-seed",
-        type=at.int_in(0, example="3"),
-        default=None,
-        metavar="N",
-        help="raster: coin uniform over the rectangle from this seed (default without --coin-xy)",
-    )
+from control.loop import Pacing
+from control.plans import Coin, CoinInPlane, CoinOnPath, SearchPlan, search_kind
+from control.trial import TrialPlan, plan_trial
+from drivers.errors import ConfigError, TrialError
+from drivers.robot import load_robot
+from drivers.validation import validate
+from tools.cli.busopts import config_from_args, trial_bus
+from tools.foxglove.live import serving
+from tools.recording.recorder import Publisher
+from tools.trial.runner import TrialRequest, run_trial
 
 
 def _text(d: dict[str, object], tp: TrialPlan) -> str:
@@ -155,9 +77,6 @@ def _text(d: dict[str, object], tp: TrialPlan) -> str:
 def run(args: argparse.Namespace) -> int:
     if args.live is None:
         return _run(args)
-    import sys
-
-    from tools.foxglove.live import serving
 
     with serving(args.live) as live:
         print(
@@ -170,18 +89,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, live: Publisher | None = None) -> int:
-    import sys
-    from dataclasses import replace
-
-    from control.loop import Pacing
-    from control.plans import search_kind
-    from control.trial import plan_trial
-    from drivers.errors import ConfigError
-    from drivers.robot import load_robot
-    from drivers.validation import validate
-    from tools.cli.busopts import config_from_args, trial_bus
-    from tools.trial.runner import TrialRequest, run_trial
-
     cfg = config_from_args(args)
     kind = search_kind(cfg, args.path)  # --path line on a raster file: refused
     if args.sim_config is not None and kind != "line":
@@ -237,9 +144,6 @@ def _coin(args: argparse.Namespace, search: SearchPlan) -> Coin:
     """The coin of the options, of the kind the search takes (ConfigError naming an option
     for the other kind); none given: the search's default (the line: the middle of the
     interval; a raster: drawn from --coin-seed, else --seed)."""
-    from control.plans import CoinInPlane, CoinOnPath
-    from drivers.errors import ConfigError
-
     takes = search.coin_type.__name__
     for name, (options, what, _) in _COIN_OPTIONS.items():
         for option in options if name != takes else ():
@@ -259,11 +163,6 @@ def operator_prompt(text: str) -> None:
     """The operator's confirmation (real hardware), for every trial: Enter on stdin. Ctrl-C
     aborts (the controller's controlled-stop handler is not in force yet); an empty stdin (not
     a terminal, nothing piped) is one line and exit 2, with nothing enabled."""
-    import signal
-    import sys
-
-    from drivers.errors import TrialError
-
     # Ctrl-C raises from the moment the operator can see the question
     old = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:

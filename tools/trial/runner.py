@@ -42,10 +42,13 @@ from drivers.bus import BusSpec, open_bus, socketcand_spec
 from drivers.cia301 import connect_network, release_network, resume_network
 from drivers.config import SeekerConfig
 from drivers.errors import BusError, ConfigError, DeviceError
+from drivers.foreign import GuardedBus, guard_bus, listen_for_master
 from drivers.robot import load_robot
 from drivers.validation import load_config, validate
+from sim.sim_control import SimControlClient
 from sim.simulator import FrameLoss
 from tools.recording.recorder import Publisher, install_signal_finaliser, open_recorder
+from tools.trial.twin import open_twin
 
 #: how long the embedded simulator may take to print its ready line [s]
 SIM_START_TIMEOUT_S = 60.0
@@ -283,8 +286,6 @@ def _wait_ready(proc: subprocess.Popen[str], port: int, err_file: Any) -> None:
 def _stage_sim(cfg: SeekerConfig, network: canopen.Network, tp: TrialPlan) -> Any:
     """Place the coin and reset the arm through the simulation-control node; returns the
     client (for the final true state)."""
-    from sim.sim_control import SimControlClient
-
     client = SimControlClient(network, cfg.sim_control.node_id)
     client.place_coin(*tp.coin_xy_m)
     client.reset_arm(*tp.start_q_rad)
@@ -381,9 +382,7 @@ def run_trial(
     robot = load_robot(cfg)
     tp = plan_trial(cfg, robot, req.policy, req.coin)
     with contextlib.ExitStack() as stack:
-        bus = _open_trial_bus(stack, req, sim_cfg, sim_config_path)
-        network = connect_network(bus)  # the notifier's cycle by the kind of bus
-        stack.callback(release_network, network)
+        bus, network = _connect(stack, cfg, req, sim_cfg, sim_config_path)
         client = None
         before_enable = None
         if cfg.sim_control.node_id:
@@ -435,6 +434,24 @@ def run_trial(
     raise AssertionError("unreachable")  # pragma: no cover
 
 
+def _connect(
+    stack: contextlib.ExitStack,
+    cfg: SeekerConfig,
+    req: TrialRequest,
+    sim_cfg: SeekerConfig,
+    sim_config_path: str | None,
+) -> tuple[GuardedBus, canopen.Network]:
+    """The trial's bus behind the master's own-frame guard (drivers.foreign) and its canopen
+    network, once nobody else is mastering it: on a bus it joins, the trial first listens
+    ``bus.listen_first_ms`` and refuses (ForeignMasterError, nothing sent) when another
+    master is active; its own simulator (twin, subprocess on a private port) has none."""
+    bus = guard_bus(_open_trial_bus(stack, req, sim_cfg, sim_config_path), cfg)
+    network = connect_network(bus)  # the notifier's cycle by the kind of bus
+    stack.callback(release_network, network)
+    listen_for_master(bus, cfg.bus.listen_first_ms if req.bus else 0, "seeker trial")
+    return bus, network
+
+
 def may_handle_signals() -> bool:
     """Whether a trial may install signal handlers: only in the main thread of a process
     that does not ignore SIGINT (a campaign's worker processes ignore it: their parent
@@ -458,8 +475,6 @@ def _open_trial_bus(
             "frame_loss", req.frame_loss, "only with the twin (for the wire: run_embedded)"
         )
     if req.bus is None and req.twin:
-        from tools.trial.twin import open_twin
-
         if req.sim_args:
             raise ConfigError(
                 "sim_args", req.sim_args, "only with the wire's simulator subprocess (not --twin)"
