@@ -28,7 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from control.loop import Pacing, wait_for_deadline
+from control.pacing import Pacing, wait_for_deadline
 from control.plans import CoinOnPath
 from drivers.config import SeekerConfig
 from tools.trial.runner import TrialRequest, embedded_simulator, run_trial

@@ -60,9 +60,8 @@ from control.pacing import (
     RealtimeContext,
     StopRequest,
     timing_stats_us,
-    wait_for_deadline,
 )
-from control.phases import TRANSITIONS, Event, LoopPhase, next_phase
+from control.phases import Event, LoopPhase, next_phase
 from control.reference import Phase, ReferenceStreamer
 from control.safety import SafetyMonitor, StopReason
 from control.settle import SettleWindow
@@ -73,18 +72,7 @@ from drivers.link import link_failure
 from drivers.robot import Robot
 from drivers.units import DriveUnits
 
-__all__ = [
-    "DRY_RUN_NOTE",
-    "TRANSITIONS",
-    "ControlLoop",
-    "Event",
-    "LoopOutcome",
-    "LoopPhase",
-    "Pacing",
-    "detect_latency_s",
-    "next_phase",
-    "wait_for_deadline",
-]
+__all__ = ["ControlLoop", "LoopOutcome", "Pacing"]
 
 
 _SINGULAR = int(CtStatus.SINGULAR)

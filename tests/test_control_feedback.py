@@ -16,7 +16,7 @@ import pytest
 from sim_harness import CaptureBus, Master
 
 from control.feedback import Feedback, torque_codecs
-from control.loop import TRANSITIONS, Event, LoopPhase, next_phase
+from control.phases import TRANSITIONS, Event, LoopPhase, next_phase
 from control.safety import SafetyLimits, SafetyMonitor, StopReason
 from control.telemetry import NullSink
 from drivers.config import SeekerConfig

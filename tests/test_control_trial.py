@@ -452,7 +452,7 @@ def test_detection_latency_compensation_at_certainty_equivalence_speed(
     detection point ~1-2 mm late; stepping back by speed × latency removes that bias."""
     from dataclasses import replace
 
-    from control.loop import detect_latency_s
+    from control.feedback import detect_latency_s
 
     raw = replace(CFG, control=replace(CFG.control, detect_latency_s=0.0))
     period_s = CFG.control.period_ns / 1e9
