@@ -20,6 +20,16 @@ ALLOWED = {
     "tools": set(PACKAGES),
 }
 MAX_FUNCTION_LINES = 80
+MAX_MODULE_LINES = 600
+#: modules that read best whole, each listed with its reason in docs/ARCHITECTURE.md
+#: ("Modules that read best whole")
+LONG_MODULES = frozenset(
+    {
+        "tools/foxglove/schemas.py",
+        # removed by the one-plan-path change (issue 22 part B: pacing in control/pacing.py)
+        "control/loop.py",
+    }
+)
 
 
 def _modules(package: str) -> list[Path]:
@@ -46,6 +56,19 @@ def test_dependencies_point_inward(package: str) -> None:
         if (bad := _our_imports(ast.parse(p.read_text(encoding="utf-8"))) - ALLOWED[package])
     }
     assert not wrong, f"{package}/ imports what it must not: {wrong}"
+
+
+def test_modules_stay_under_600_lines_unless_they_read_best_whole() -> None:
+    long = {
+        str(p.relative_to(ROOT)): n
+        for pkg in PACKAGES
+        for p in _modules(pkg)
+        if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES
+    }
+    unlisted = {k: v for k, v in long.items() if k not in LONG_MODULES}
+    assert not unlisted, f"split these by concept (or list them in ARCHITECTURE.md): {unlisted}"
+    architecture = (ROOT / "docs" / "ARCHITECTURE.md").read_text(encoding="utf-8")
+    assert all(f"`{m}`" in architecture for m in LONG_MODULES), "say why in ARCHITECTURE.md"
 
 
 @pytest.mark.parametrize("package", ("control", "sim", "tools"))
