@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
+from control.path_setup import RADIUS_OPTIMAL, return_limits, search_profile
 from control.reference import Phase, ReferenceStreamer
-from control.trial import RADIUS_OPTIMAL, return_limits, search_profile
 from drivers.config import SeekerConfig
 from planner.cost import expected_time_s
 from planner.localize import DetectionGeometry

@@ -17,8 +17,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from control.area_trial import random_coins_m
-from control.trial import RADIUS_OPTIMAL
+from control.path_setup import RADIUS_OPTIMAL
+from control.plans import CoinInPlane, CoinOnPath, random_coins_m
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError, SeekerError
 from planner.policies import Policy
@@ -49,6 +49,13 @@ class TrialSpec:
     wire: bool = False
 
     @property
+    def coin(self) -> CoinOnPath | CoinInPlane:
+        """The trial's typed coin (control.plans)."""
+        if self.coin_xy_m is not None:
+            return CoinInPlane(*self.coin_xy_m)
+        return CoinOnPath(self.coin_s_m)
+
+    @property
     def trial_id(self) -> str:
         return f"{self.policy}/t{self.target_index:03d}_r{self.repeat:02d}"
 
@@ -77,7 +84,7 @@ def make_targets(n: int, length_m: float, seed: int, grid: bool) -> list[float]:
 
 def parse_policies(text: str) -> tuple[str, ...]:
     """Comma-separated policy names: planner.policies.Policy, or radius-optimal (the planner's
-    optimum for the sensing radius and the Ruckig return, control.trial.RADIUS_OPTIMAL)."""
+    optimum for the sensing radius and the Ruckig return, control.path_setup.RADIUS_OPTIMAL)."""
     names = tuple(p.strip() for p in text.split(",") if p.strip())
     valid = [p.value for p in Policy] + [RADIUS_OPTIMAL]
     bad = [p for p in names if p not in valid]

@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from control.trial import return_limits, search_profile
+from control.path_setup import return_limits, search_profile
 from drivers.config import SeekerConfig
 from planner.cost import expected_time_s, total_times_s
 from tools.campaign import store
@@ -48,7 +48,7 @@ CSV_COLUMNS: tuple[str, ...] = (
 
 def model_for(cfg: SeekerConfig) -> tuple[Any, float]:
     """(return model, detection offset [m]) of the controller's own prediction
-    (control.trial: the Ruckig return limits of cfg.ret, cfg.control.detect_offset_m)."""
+    (control.path_setup: the Ruckig return limits of cfg.ret, cfg.control.detect_offset_m)."""
     return return_limits(cfg), cfg.control.detect_offset_m
 
 
