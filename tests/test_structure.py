@@ -23,13 +23,7 @@ MAX_FUNCTION_LINES = 80
 MAX_MODULE_LINES = 600
 #: modules that read best whole, each listed with its reason in docs/ARCHITECTURE.md
 #: ("Modules that read best whole")
-LONG_MODULES = frozenset(
-    {
-        "tools/foxglove/schemas.py",
-        # removed by the one-plan-path change (issue 22 part B: pacing in control/pacing.py)
-        "control/loop.py",
-    }
-)
+LONG_MODULES = frozenset({"tools/foxglove/schemas.py"})
 
 
 def _modules(package: str) -> list[Path]:
@@ -84,10 +78,6 @@ def test_no_function_is_longer_than_about_80_lines(package: str) -> None:
 
 
 # --- the import graph (issue 22): no circles, imports inside functions included ---------------
-
-#: modules whose circles another change removes, each set commented with that change (none
-#: left: the one-plan-path change of issue 22 removed control.area_trial/plans/trial)
-KNOWN_CIRCLES: tuple[frozenset[str], ...] = ()
 
 
 def _module_name(path: Path) -> str:
@@ -217,12 +207,7 @@ def test_the_import_graph_holds_imports_inside_functions_and_relative_ones() -> 
 
 
 def test_there_are_no_import_circles() -> None:
-    graph = import_graph(_sources())
-    circles = [
-        _circle_in(graph, comp)
-        for comp in strongly_connected(graph)
-        if not any(comp <= known for known in KNOWN_CIRCLES)
-    ]
+    circles = find_circles(import_graph(_sources()))
     assert not circles, "import circles:\n" + "\n".join(" -> ".join(c) for c in circles)
 
 
@@ -231,14 +216,6 @@ def test_there_are_no_import_circles() -> None:
 #: the heavy or optional modules a function may import when it needs them (top-level names)
 LAZY_IMPORTS = frozenset(
     {"matplotlib", "distributed", "dask", "foxglove", "fsspec", "websockets", "zstandard"}
-)
-#: (module, imported module) pairs that are imported inside a function for another reason
-KNOWN_FUNCTION_IMPORTS = frozenset(
-    {
-        # removed by the one-plan-path change (issue 22 part B): the LinePlan/AreaPlan circle
-        ("control.plans", "control.area_trial"),
-        ("control.trial", "control.area_trial"),
-    }
 )
 
 
@@ -270,9 +247,8 @@ def test_the_function_import_finder_sees_nested_and_method_imports() -> None:
 def test_imports_inside_functions_are_only_the_heavy_optional_ones() -> None:
     wrong = [
         f"{path.relative_to(ROOT)}:{line} imports {module}"
-        for name, path in sorted(_all_modules().items())
+        for path in sorted(_all_modules().values())
         for line, module in function_imports(path.read_text(encoding="utf-8"))
         if module.split(".")[0] not in LAZY_IMPORTS
-        and (name, module) not in KNOWN_FUNCTION_IMPORTS
     ]
     assert not wrong, "import these at the top of the module:\n" + "\n".join(wrong)
