@@ -614,6 +614,35 @@ def test_the_simulated_nodes_never_act_on_error_or_remote_frames() -> None:
     assert [n.nmt_state for n in sim.nodes] != state
 
 
+@pytest.mark.parametrize("kind", ["virtual receive_own_messages", "udp_multicast"])
+def test_the_simulator_never_acts_on_its_own_frames_coming_back(kind: str) -> None:
+    """Attached to a bus that hands it its own frames back (virtual with receive_own_messages,
+    udp_multicast), the simulator drops them before its nodes see them: a foreign SYNC it
+    injects itself (sim-control 0x2005) steps the physics once, not again when its echo
+    comes, and its boot-ups and heartbeats are recognised as its own."""
+    raw, other = _bus_pair(kind)
+    sim = Simulator(SeekerConfig())
+    try:
+        sim.attach(raw)
+        guard = sim.network.bus.guard
+        sim.send_foreign(0x080, b"")
+        assert other.recv(2.0) is not None  # the bus carried it
+        deadline = time.monotonic() + 5.0
+        while guard.own < 5 and time.monotonic() < deadline:  # 4 boot-ups and the SYNC
+            other.recv(0.05)
+        assert guard.echo is True and guard.own >= 5
+        assert sim.sync_count == 1
+        other.send(_frame(0x080, b""))  # another node's SYNC is acted on
+        deadline = time.monotonic() + 5.0
+        while sim.sync_count < 2 and time.monotonic() < deadline:
+            other.recv(0.05)
+        assert sim.sync_count == 2
+    finally:
+        sim.stop()
+        raw.shutdown()
+        other.shutdown()
+
+
 def test_canopen_listeners_of_the_probe_never_see_error_or_remote_frames() -> None:
     """The probe listens through canopen.Network subscriptions (heartbeats 0x700 + id, SDO
     answers): an error frame with id 0x702 or a remote frame on it is no heartbeat."""
