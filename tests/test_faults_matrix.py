@@ -421,7 +421,7 @@ def _foreign(cob_id: int, data_hex: str) -> Check:
         first = [
             m.data
             for m in c.topic("/log")
-            if m.data["message"].startswith(f"foreign frame #1 on 0x{cob_id:03X} (off the wire")
+            if m.data["message"].startswith(f"foreign frame #1 on 0x{cob_id:03X} (data ")
         ]
         assert len(first) == 1 and first[0]["level"] == LogLevel.ERROR.value
         assert f"data {data_hex or 'none'})" in first[0]["message"]
