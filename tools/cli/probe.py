@@ -47,7 +47,7 @@ def format_report(report: ProbeReport) -> str:
     lines.append(
         "before sending anything: "
         + (f"{heard} frame(s)" if heard else "no frames")
-        + " from another producer on this master's COB-IDs (SYNC, NMT, RPDOs)"
+        + " from another master on this master's COB-IDs (SYNC, NMT, RPDOs, SDO requests)"
     )
     lines.append("")
     if report.wrote:
