@@ -48,7 +48,6 @@ from tools.campaign.spec import CampaignError, CampaignPlan, RunFn, TrialSpec, i
 from tools.campaign.summary import write_summaries
 from tools.foxglove.live import LiveServer
 from tools.recording.recorder import Publisher
-from tools.trial.raster import run_area_trial
 from tools.trial.runner import TrialRequest, run_trial
 
 #: the stop_reason of a trial stopped by Ctrl-C/SIGTERM (control.safety.StopReason.INTERRUPTED)
@@ -80,7 +79,7 @@ def run_real_trial(spec: TrialSpec, live: Publisher | None = None) -> dict[str, 
     cfg = _config_of(spec)
     req = TrialRequest(
         policy=spec.policy,
-        coin_s_m=spec.coin_s_m,
+        coin=spec.coin,
         pace=Pacing.LOCKSTEP,
         config=cfg,
         bus=None,
@@ -89,9 +88,6 @@ def run_real_trial(spec: TrialSpec, live: Publisher | None = None) -> dict[str, 
         seed=spec.seed,
         twin=not spec.wire,
     )
-    if spec.coin_xy_m is not None:
-        result = run_area_trial(req, spec.coin_xy_m, config_path=spec.config_path, live=live)
-        return {**result.to_json_dict(), "coin_xy_m": list(spec.coin_xy_m)}
     return dict(run_trial(req, config_path=spec.config_path, live=live).to_json_dict())
 
 

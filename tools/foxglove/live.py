@@ -24,7 +24,7 @@ import time
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
-from control.trial import path_from_config
+from control.path_setup import path_from_config
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from tools.foxglove import schemas as fx

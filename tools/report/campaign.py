@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from control.trial import search_profile
+from control.path_setup import search_profile
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from drivers.validation import load_config
