@@ -31,6 +31,7 @@ from test_twin_equivalence import _frames, lockstep_held
 
 from control.bringup import SHUTDOWN_SYNCS
 from control.loop import Pacing
+from control.plans import CoinOnPath
 from drivers.bus import BusSpec
 from drivers.config import SeekerConfig
 from tools.trial.runner import TrialRequest, TrialResult, run_trial
@@ -63,15 +64,21 @@ def _udp_args(group: str, port: int) -> list[str]:
     return ["-i", "udp_multicast", "-c", group, "--bus-kwargs", f"port={port}"]
 
 
+#: the EMCY of a simulated drive that heard no SYNC or RPDO for comm_timeout_ms of wall clock
+COMM_LOST = "error code 0x8130"
+
+
 def _held(req: TrialRequest, path: Path) -> TrialResult:
     """The trial, run again (at most twice) when the loaded host broke the lockstep of a
-    simulator process (tests/test_twin_equivalence.py: lockstep_held)."""
+    simulator process: a cycle without both motion TPDOs (tests/test_twin_equivalence.py:
+    lockstep_held), or a drive that the host did not let hear the controller for its
+    wall-clock communication timeout (EMCY 0x8130)."""
     req = replace(req, out_path=str(path))
     for _ in range(3):
         result = run_trial(req)
-        if lockstep_held(_frames(path)):
+        if lockstep_held(_frames(path)) and COMM_LOST not in result.stop_message:
             break
-        print("the simulator process fell out of lockstep (host load); running it again")
+        print(f"the host broke the lockstep ({result.stop_message}); running it again")
     return result
 
 
@@ -84,7 +91,7 @@ def test_udp_multicast_equals_the_wire_and_the_twin(
 ) -> None:
     """The same lockstep trial with the simulator in-process (twin), as a `seeker sim`
     subprocess on socketcand (wire) and as a `seeker sim -i udp_multicast` subprocess."""
-    req = TrialRequest(policy, coin_s_m, pace=Pacing.LOCKSTEP, config=CFG, seed=seed)
+    req = TrialRequest(policy, CoinOnPath(coin_s_m), pace=Pacing.LOCKSTEP, config=CFG, seed=seed)
     twin = run_trial(replace(req, twin=True))
     wire = _held(req, tmp_path / "wire.mcap")
     group, port = udp_group()
