@@ -17,8 +17,8 @@ from typing import Any
 
 import pytest
 
+from control.plans import line_plan
 from control.telemetry import CycleRecord, LogLevel
-from control.trial import predicted_total_times_s
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from planner.policies import plan
@@ -45,7 +45,7 @@ def fake_trial(spec: TrialSpec) -> dict[str, Any]:
     L, A = CFG.path.search_length_m, CFG.path.accel_mps2
     _, radius = model_for(CFG)
     prof = plan(spec.policy, L, A)
-    model_s = float(predicted_total_times_s(CFG, prof, spec.coin_s_m)[0])  # the trial's model
+    model_s = float(line_plan(CFG, spec.policy).predicted_total_times_s(spec.coin_s_m)[0])
     rng = random.Random(spec.seed * 7 + len(spec.policy))
     measured = model_s + rng.gauss(0.0, NOISE_S)
     detect_s = prof.time_at_position(max(spec.coin_s_m - radius, 0.0))

@@ -8,7 +8,7 @@
   time for one coin, optimal against bang-bang, read from the trials' MCAP files (Fig. 3a);
 * ``fig3b_total_time_vs_target.png``: measured total time against coin position, every
   policy, with the model's curves (the trials' own prediction,
-  control.trial.predicted_total_times_s) (Fig. 3b);
+  control.plans.LinePlan.predicted_total_times_s) (Fig. 3b);
 * ``results.md``: measured mean ± standard error against the model, and the ratios to optimal
   next to the paper's +15 % and +41 %.
 """
@@ -22,7 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from control.trial import predicted_total_times_s, search_profile
+from control.path_setup import search_profile
+from control.plans import line_plan
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from drivers.validation import load_config
@@ -160,14 +161,15 @@ def fig3a_one_target(out_dir: Path, plan: CampaignPlan, index: int, path: Path) 
 
 
 def model_curve(cfg: SeekerConfig, policy: str, coins_m: Any = ()) -> tuple[Any, Any]:
-    """(coin positions [m], total time [s]) of Fig. 3b's model curve of ``policy``: the trial's
-    own prediction (control.trial.predicted_total_times_s) on a grid over the interval, with
-    the campaign's coins and both sides of the falling-edge step at the sensing offset."""
+    """(coin positions [m], total time [s]) of Fig. 3b's model curve of ``policy``: the
+    trial's own prediction (control.plans.LinePlan.predicted_total_times_s) on a grid over
+    the interval, with the campaign's coins and both sides of the falling-edge step at the
+    sensing offset."""
     L = cfg.path.search_length_m
     r = cfg.control.detect_offset_m
     step = [x for x in (r * (1 - 1e-9), r) if 0.0 < x <= L]
     z = np.unique(np.concatenate([np.linspace(0.0, L, 201), step, np.asarray(coins_m, float)]))
-    return z, predicted_total_times_s(cfg, search_profile(cfg, policy), z)
+    return z, line_plan(cfg, policy).predicted_total_times_s(z)
 
 
 def fig3b_total_times(
