@@ -56,7 +56,7 @@ from control.bus_watch import BusWatch
 from control.computed_torque import ComputedTorque, CtStatus
 from control.feedback import Feedback, torque_codecs
 from control.pacing import Pacing, RealtimeContext, wait_for_deadline
-from control.reference import Phase, ReferenceStreamer
+from control.reference import LoopReference, Phase
 from control.safety import SafetyMonitor, StopReason
 from control.settle import SettleWindow
 from control.telemetry import CycleRecord, LogLevel, NullSink, TelemetrySink
@@ -163,6 +163,8 @@ class LoopOutcome:
     handover_sva: tuple[float, float, float]
     return_duration_s: float
     max_tracking_error_m: float
+    #: RMS of |x_ref − x| over the tracked cycles [m]
+    rms_tracking_error_m: float
     deadline_misses: int
     bad_frames: int
     final_x_m: tuple[float, float]
@@ -206,7 +208,8 @@ class ControlLoop:
         cfg: the configuration (drives, sensor, control).
         robot: the controller's arm model (the measured tool position at an edge).
         bus: the python-can bus (nobody else may read it while the loop runs).
-        reference: the reference streamer (profile, path, return).
+        reference: the reference (:class:`~control.reference.LoopReference`): a trial's
+            search and return, or a joint-space trajectory.
         controller: the computed-torque law.
         safety: the safety monitor (limits already set).
         sink: telemetry (non-blocking).
@@ -220,7 +223,7 @@ class ControlLoop:
         cfg: SeekerConfig,
         robot: Robot,
         bus: can.BusABC,
-        reference: ReferenceStreamer,
+        reference: LoopReference,
         controller: ComputedTorque,
         safety: SafetyMonitor,
         sink: TelemetrySink | None = None,
@@ -293,6 +296,8 @@ class ControlLoop:
         self._reason: StopReason | None = None
         self._misses = 0
         self._max_err = 0.0
+        self._sum_err2 = 0.0  # [m²] over the cycles that tracked (for the RMS)
+        self._err_cycles = 0
         self._detect_cycle = -1
         self._start_cycle = -1
         self._brake_end = 0
@@ -370,11 +375,9 @@ class ControlLoop:
         #: is, the falling edge will (SEARCH goes on until the sensor switches off)
         self._on_at_start = self.fb.sensor_on
         ref = self.reference
-        self.sink.segments(0, Phase.SEARCH.value, [s.to_dict() for s in ref.profile.segments])
+        self.sink.segments(0, Phase.SEARCH.value, ref.segment_dicts())
         self.sink.event(
-            0,
-            LogLevel.INFO,
-            f"trial started: {self.pacing.value} pacing, policy {ref.profile.policy}",
+            0, LogLevel.INFO, f"trial started: {self.pacing.value} pacing, policy {ref.label}"
         )
         if self.actuator.dry_run:
             self.sink.event(0, LogLevel.WARNING, DRY_RUN_NOTE)
@@ -569,6 +572,8 @@ class ControlLoop:
         err = math.sqrt(ex * ex + ey * ey)
         if err > self._max_err:
             self._max_err = err
+        self._sum_err2 += err * err
+        self._err_cycles += 1
         # a dry run does not move: nothing to track
         self.safety.check_state(cycle, q0, q1, dq0, dq1, x, y, err if self._moves else 0.0)
         return ref_phase
@@ -665,8 +670,13 @@ class ControlLoop:
             settle_cycle=self._settle.start_cycle - start if reason.completed else -1,
             coin_estimate_m=ref.coin_estimate_m,
             handover_sva=ref.handover_sva,
-            return_duration_s=float(getattr(ref.returner, "duration_s", math.nan)),
+            return_duration_s=float(
+                getattr(getattr(ref, "returner", None), "duration_s", math.nan)
+            ),
             max_tracking_error_m=self._max_err,
+            rms_tracking_error_m=math.sqrt(self._sum_err2 / self._err_cycles)
+            if self._err_cycles
+            else 0.0,
             deadline_misses=self._misses,
             bad_frames=self.fb.bad_frames,
             final_x_m=(float(ct.x_m[0]), float(ct.x_m[1])),

@@ -47,6 +47,40 @@ class ReturnStream(Protocol):
         ...
 
 
+class LoopReference(Protocol):
+    """What the control loop (:class:`control.loop.ControlLoop`) reads of its reference:
+    :class:`ReferenceStreamer` (a trial's search and return) or
+    :class:`control.joint_reference.JointReference` (a joint-space trajectory, e.g. the
+    identification's excitation). Per-cycle methods never raise."""
+
+    sva: np.ndarray
+    x_m: np.ndarray
+    v_mps: np.ndarray
+    a_mps2: np.ndarray
+    detect_offset_m: float
+    coin_estimate_m: float
+    handover_sva: tuple[float, float, float]
+    returned: bool
+    search_finished: bool
+
+    @property
+    def label(self) -> str:
+        """What the reference runs (the policy of a search), for the log."""
+        ...
+
+    def segment_dicts(self) -> list[dict[str, float]]:
+        """The planner segments in force at the start (none for a joint trajectory)."""
+        ...
+
+    def step(self, t_s: float) -> Phase: ...
+
+    def detect(self, s_detect_m: float) -> bool: ...
+
+    def brake(self, accel_mps2: float, jerk_mps3: float) -> None: ...
+
+    def path_coordinate(self, x_m: float, y_m: float) -> float: ...
+
+
 class ReferenceStreamer:
     """Streams search and return into task space, one control period at a time.
 
@@ -106,6 +140,15 @@ class ReferenceStreamer:
         #: True while (and after) the return runs straight in task space
         self.straight_active = False
         self._goal = np.zeros(2)
+
+    @property
+    def label(self) -> str:
+        """The search profile's policy."""
+        return self.profile.policy
+
+    def segment_dicts(self) -> list[dict[str, float]]:
+        """The search profile's segments."""
+        return [s.to_dict() for s in self.profile.segments]
 
     @property
     def t_s(self) -> float:

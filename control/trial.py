@@ -35,7 +35,7 @@ from control.plans import (
     return_limits,
     search_profile,
 )
-from control.reference import ReferenceStreamer
+from control.reference import LoopReference, ReferenceStreamer
 from control.safety import SafetyLimits, SafetyMonitor
 from control.telemetry import LogLevel, NullSink, TelemetrySink
 from drivers.config import SeekerConfig
@@ -57,11 +57,13 @@ __all__ = [
     "RUNOUT_SAMPLES",
     "TrialPlan",
     "build_loop",
+    "loop_for",
     "path_box_m",
     "path_from_config",
     "prepare_trial",
     "return_limits",
     "run_controller",
+    "run_loop",
     "search_profile",
     "torque_limits_nm",
 ]
@@ -268,6 +270,21 @@ def build_loop(
         locator=tp.locator,
         chooser=tp.chooser,
     )
+    return loop_for(cfg, robot, bus, reference, tp.workspace_box_m(), pacing, sink, actuator)
+
+
+def loop_for(
+    cfg: SeekerConfig,
+    robot: Robot,
+    bus: can.BusABC,
+    reference: LoopReference,
+    motion_box_m: tuple[float, float, float, float],
+    pacing: Pacing,
+    sink: TelemetrySink,
+    actuator: Actuator,
+) -> ControlLoop:
+    """The control loop tracking ``reference`` with the configured computed torque and the
+    safety monitor around ``motion_box_m`` (the workspace limit is it plus the margin)."""
     ct = ComputedTorque(
         robot.model,
         robot.tool_frame_id,
@@ -276,7 +293,7 @@ def build_loop(
         torque_limits_nm(cfg),
         robot.coulomb_smoothing_rad_s,
     )
-    safety = SafetyMonitor(SafetyLimits.from_config(cfg, tp.workspace_box_m()))
+    safety = SafetyMonitor(SafetyLimits.from_config(cfg, motion_box_m))
     return ControlLoop(cfg, robot, bus, reference, ct, safety, sink, pacing, actuator)
 
 
@@ -302,6 +319,19 @@ def run_controller(
     out_sink: TelemetrySink = sink if sink is not None else NullSink()
     act = actuator if actuator is not None else TorqueActuator()  # None: the real drives
     loop = build_loop(cfg, robot, bus, tp, pacing, out_sink, act)
+    return run_loop(cfg, bus, loop, network, before_enable)
+
+
+def run_loop(
+    cfg: SeekerConfig,
+    bus: can.BusABC,
+    loop: ControlLoop,
+    network: canopen.Network | None = None,
+    before_enable: Callable[[], None] | None = None,
+) -> LoopOutcome:
+    """Bring-up, ``loop`` (a trial's or any other reference's), shutdown on every exit
+    path; Ctrl-C/SIGTERM stop the loop in a controlled way (see :func:`run_controller`)."""
+    out_sink, act = loop.sink, loop.actuator
     bring = BringUp(cfg, bus, out_sink, network)
     # interruptible also over bring-up and shutdown: a signal never cuts them short; the
     # realtime set-up (GC, memory locking) before the drives are enabled

@@ -31,7 +31,7 @@ import pinocchio as pin
 from drivers.config import DriveConfig, SeekerConfig
 from drivers.errors import ConfigError, TrialError
 
-__all__ = ["Robot", "UnreachableError", "load_robot"]
+__all__ = ["Robot", "UnreachableError", "apply_model", "load_robot"]
 
 
 class UnreachableError(TrialError):
@@ -153,11 +153,36 @@ def _scale_inertia(inertia: pin.Inertia, scale: float) -> pin.Inertia:
     return pin.Inertia(inertia.mass * scale, inertia.lever.copy(), inertia.inertia * scale)
 
 
-def load_robot(cfg: SeekerConfig, *, mass_scale: float = 1.0, friction_scale: float = 1.0) -> Robot:
+def apply_model(model: pin.Model, cfg: SeekerConfig) -> None:
+    """Write the configuration's ``[model]`` (identified inertias of the two moving bodies,
+    rotor inertia, friction) into ``model``; keys it leaves out keep the loaded values."""
+    m = cfg.model
+    if m.links is not None:
+        for j, link in enumerate(m.links, start=1):
+            ixx, iyy, izz, ixy, ixz, iyz = link.inertia_kgm2
+            tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+            model.inertias[j] = pin.Inertia(float(link.mass_kg), np.array(link.com_m), tensor)
+    if m.armature_kgm2 is not None:
+        model.armature = np.array([float(x) for x in m.armature_kgm2])
+    if m.viscous_nms_per_rad is not None:
+        model.damping = np.array([float(x) for x in m.viscous_nms_per_rad])
+    if m.coulomb_nm is not None:
+        model.friction = np.array([float(x) for x in m.coulomb_nm])
+
+
+def load_robot(
+    cfg: SeekerConfig,
+    *,
+    mass_scale: float = 1.0,
+    friction_scale: float = 1.0,
+    identified: bool = True,
+) -> Robot:
     """Load the arm of ``cfg`` (URDF + rotor inertia), optionally perturbed.
 
     mass_scale > 0 multiplies every link's mass and rotational inertia (not the rotors');
-    friction_scale >= 0 multiplies the viscous and Coulomb friction. Raises ConfigError when
+    friction_scale >= 0 multiplies the viscous and Coulomb friction. identified: apply the
+    configuration's ``[model]`` (the controller's identified model, :func:`apply_model`);
+    the simulator's true arm passes False. Raises ConfigError when
     the file is missing or not a planar two-revolute-joint arm with the configured tool frame.
     """
     if not (mass_scale > 0 and math.isfinite(mass_scale)):
@@ -198,6 +223,8 @@ def load_robot(cfg: SeekerConfig, *, mass_scale: float = 1.0, friction_scale: fl
     if mass_scale != 1.0:
         for j in range(1, model.njoints):
             model.inertias[j] = _scale_inertia(model.inertias[j], mass_scale)
+    if identified:
+        apply_model(model, cfg)
     damping = np.array(model.damping, dtype=float) * friction_scale
     coulomb = np.array(model.friction, dtype=float) * friction_scale
     model.damping = damping

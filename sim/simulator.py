@@ -124,6 +124,12 @@ def _load_od(path: str, node_id: int) -> Any:
     return _cached((path, node_id), lambda: load_od(path, node_id))
 
 
+
+def true_robot(cfg: SeekerConfig, mass_scale: float, friction_scale: float) -> Robot:
+    """The simulated arm: the URDF's (a configuration's identified ``[model]`` is the
+    controller's estimate, not the truth), perturbed by the known model error."""
+    return load_robot(cfg, mass_scale=mass_scale, friction_scale=friction_scale, identified=False)
+
 class Simulator:
     """The simulated arm and its CANopen nodes (see the module docstring)."""
 
@@ -152,7 +158,7 @@ class Simulator:
         self._init_lockstep_state(frame_loss)
         self.mass_scale = mass_scale
         self.friction_scale = friction_scale
-        self.robot: Robot = load_robot(cfg, mass_scale=mass_scale, friction_scale=friction_scale)
+        self.robot: Robot = true_robot(cfg, mass_scale, friction_scale)
         self.arm = ArmSim(
             self.robot,
             substeps=cfg.sim_control.physics_substeps,
@@ -502,7 +508,7 @@ class Simulator:
 
     def set_model(self, mass_scale: float, friction_scale: float) -> None:
         with self._lock:
-            self.robot = load_robot(self.cfg, mass_scale=mass_scale, friction_scale=friction_scale)
+            self.robot = true_robot(self.cfg, mass_scale, friction_scale)
             self.mass_scale, self.friction_scale = mass_scale, friction_scale
             self.arm.set_robot(self.robot)
             self.sensor.robot = self.robot

@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "bus": "tools.cmd_bus",
     "dump": "tools.cmd_dump",
     "probe": "tools.cmd_probe",
+    "identify": "tools.cmd_identify",
     "trial": "tools.cmd_trial",
     "campaign": "tools.cmd_campaign",
     "report": "tools.cmd_report",

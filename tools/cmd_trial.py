@@ -70,6 +70,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="the embedded simulator's own TOML configuration: it poses as that hardware "
         "(default: --config); not with bus options",
     )
+    from tools.cmd_identify import add_sim_model_arguments
+
+    add_sim_model_arguments(parser)
     add_bus_arguments(parser)
     from tools.raster_trial import add_area_arguments  # --path raster, --coin-xy (issue 7)
 
@@ -115,6 +118,28 @@ def _text(d: dict[str, object]) -> str:
     return "\n".join(lines)
 
 
+def operator_prompt(text: str) -> None:
+    """The operator's confirmation (real hardware): Enter on stdin. Ctrl-C aborts (the
+    controller's controlled-stop handler is not in force yet); an empty stdin (not a
+    terminal, nothing piped) is one line and exit 2, with nothing enabled."""
+    import signal
+    import sys
+
+    from drivers.errors import TrialError
+
+    print(text, file=sys.stderr, flush=True)
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        input()
+    except EOFError:
+        raise TrialError(
+            "no operator confirmation: stdin ended before Enter was pressed (run seeker "
+            "from a terminal, or pipe a newline once the arm is ready); nothing was enabled"
+        ) from None
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.live is None:
         return _run(args)
@@ -143,9 +168,13 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.sim_config is not None and (args.path or config_from_args(args).path.kind) != "line":
         raise ConfigError("--sim-config", args.sim_config, "only for a trial on the line path")
-    if args.twin and trial_bus(args, config_from_args(args)) is not None:
+    if (args.twin or (args.sim_mass_scale, args.sim_friction_scale) != (1.0, 1.0)) and trial_bus(
+        args, config_from_args(args)
+    ) is not None:
         raise ConfigError(
-            "--twin", True, "the embedded simulator only: drop the bus options (-i/--port ...)"
+            "--twin/--sim-*-scale",
+            True,
+            "the embedded simulator only: drop the bus options (-i/--port ...)",
         )
     area_code = dispatch(args)  # a raster trial runs there; None: the line trial below
     if area_code is not None:
@@ -155,27 +184,6 @@ def _run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     pace = Pacing(args.pace or cfg.control.pace)
     bus = trial_bus(args, cfg)
-
-    def prompt(text: str) -> None:
-        """The operator's confirmation (real hardware): Enter on stdin. Ctrl-C aborts (the
-        controller's controlled-stop handler is not in force yet); an empty stdin (not a
-        terminal, nothing piped) is one line and exit 2, with nothing enabled."""
-        import signal
-
-        from drivers.errors import TrialError
-
-        print(text, file=sys.stderr, flush=True)
-        old = signal.signal(signal.SIGINT, signal.default_int_handler)
-        try:
-            input()
-        except EOFError:
-            raise TrialError(
-                "no operator confirmation: stdin ended before Enter was pressed (run seeker "
-                "trial from a terminal, or pipe a newline once the coin is placed); nothing "
-                "was enabled"
-            ) from None
-        finally:
-            signal.signal(signal.SIGINT, old)
 
     if args.out and not args.out.endswith(".mcap"):
         raise ConfigError("--out", args.out, "a file name ending in .mcap")
@@ -190,8 +198,9 @@ def _run(args: argparse.Namespace) -> int:
         seed=args.seed,
         sim_config_path=args.sim_config,
         twin=args.twin,
+        sim_model=(args.sim_mass_scale, args.sim_friction_scale),
     )
-    result = run_trial(req, config_path=args.config, prompt=prompt)
+    result = run_trial(req, config_path=args.config, prompt=operator_prompt)
     d = result.to_json_dict()
     print(json.dumps(d) if args.json else _text(d))
     if not result.stop_reason.completed:

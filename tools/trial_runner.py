@@ -74,7 +74,8 @@ class TrialRequest:
     twin: with no bus, run the simulator in this process and thread (:mod:`tools.twin`)
     instead of a ``seeker sim`` subprocess over socketcand: the same frames and result,
     several times faster, no process started. frame_loss: a seeded frame-loss fault of the
-    twin from the first commanded torque (:class:`sim.simulator.FrameLoss`).
+    twin from the first commanded torque (:class:`sim.simulator.FrameLoss`). sim_model: the
+    embedded simulator's known model error (``seeker sim --mass-scale --friction-scale``).
     """
 
     policy: str
@@ -90,6 +91,15 @@ class TrialRequest:
     coin_xy_m: tuple[float, float] | None = None
     twin: bool = False
     frame_loss: FrameLoss | None = None
+    #: the embedded simulator's (wire or twin) model error: (mass scale, friction scale)
+    sim_model: tuple[float, float] = (1.0, 1.0)
+
+    def model_args(self) -> tuple[str, ...]:
+        """``seeker sim``'s options for :attr:`sim_model` (none when nominal)."""
+        if self.sim_model == (1.0, 1.0):
+            return ()
+        mass, friction = self.sim_model
+        return ("--mass-scale", repr(mass), "--friction-scale", repr(friction))
 
 
 @dataclass
@@ -115,6 +125,8 @@ class TrialResult:
     stats_us: dict[str, float]
     rt_features: tuple[str, ...]
     dry_run: bool
+    #: RMS of the task-space tracking error over the trial [m]
+    rms_tracking_error_m: float = math.nan
     recorder_dropped: int = 0
     #: "<file>: <error>" when writing the MCAP file failed (e.g. a full disk), else None
     recording_error: str | None = None
@@ -142,6 +154,7 @@ class TrialResult:
             "final_error_m": num(self.final_error_m),
             "coin_estimate_m": num(self.coin_estimate_m),
             "max_tracking_error_m": num(self.max_tracking_error_m),
+            "rms_tracking_error_m": num(self.rms_tracking_error_m),
             "cycles": self.cycles,
             "deadline_misses": self.deadline_misses,
             "stop_reason": self.stop_reason.value,
@@ -419,7 +432,7 @@ def run_trial(
     robot = load_robot(cfg)
     tp, req = _plan(cfg, robot, req)
     with contextlib.ExitStack() as stack:
-        bus = _open_trial_bus(stack, req, sim_cfg, sim_config_path)
+        bus = open_trial_bus(stack, req, sim_cfg, sim_config_path)
         network = connect_network(bus)  # the notifier's cycle by the kind of bus
         stack.callback(release_network, network)
         client = None
@@ -438,28 +451,7 @@ def run_trial(
                 0,
                 "real hardware needs an operator prompt: run it from `seeker trial`",
             )
-        recorder = None
-        from tools.live import active as active_live_view
-
-        live = active_live_view()  # seeker trial/campaign --live
-        if req.out_path or live is not None:
-            from tools.recorder import install_signal_finaliser, open_recorder
-
-            recorder = open_recorder(
-                req.out_path,
-                cfg,
-                trial_meta(cfg, tp, req),
-                live=live,
-                # a lockstep cycle has no deadline: CPython's switch interval, not the
-                # recorder's short one (a GIL handoff every 0.2 ms costs a lockstep trial ~13 %)
-                **({"switch_interval_s": None} if req.pace is Pacing.LOCKSTEP else {}),
-            )
-            stack.callback(recorder.close)
-            if may_handle_signals():
-                stack.callback(install_signal_finaliser(recorder))
-        out: TelemetrySink | None = sink
-        if recorder is not None:
-            out = recorder if sink is None else TeeSink(recorder, sink)
+        recorder, out = open_recording(stack, cfg, req, trial_meta(cfg, tp, req), sink)
         actuator = actuator_for(req.dry_run)  # the one place a dry run is decided
         outcome = run_controller(
             cfg, robot, bus, tp, req.pace, out, actuator, network, before_enable
@@ -480,6 +472,40 @@ def run_trial(
     raise AssertionError("unreachable")  # pragma: no cover
 
 
+def open_recording(
+    stack: contextlib.ExitStack,
+    cfg: SeekerConfig,
+    req: TrialRequest,
+    meta: dict[str, Any],
+    sink: TelemetrySink | None,
+) -> tuple[Any, TelemetrySink | None]:
+    """The MCAP recorder of ``req.out_path`` (and the --live view), finalised by ``stack``
+    and on SIGINT/SIGTERM, and the sink the loop gets: the recorder, ``sink`` or both."""
+    from tools.live import active as active_live_view
+
+    recorder = None
+    live = active_live_view()  # seeker trial/campaign --live
+    if req.out_path or live is not None:
+        from tools.recorder import install_signal_finaliser, open_recorder
+
+        recorder = open_recorder(
+            req.out_path,
+            cfg,
+            meta,
+            live=live,
+            # a lockstep cycle has no deadline: CPython's switch interval, not the
+            # recorder's short one (a GIL handoff every 0.2 ms costs a lockstep trial ~13 %)
+            **({"switch_interval_s": None} if req.pace is Pacing.LOCKSTEP else {}),
+        )
+        stack.callback(recorder.close)
+        if may_handle_signals():
+            stack.callback(install_signal_finaliser(recorder))
+    out: TelemetrySink | None = sink
+    if recorder is not None:
+        out = recorder if sink is None else TeeSink(recorder, sink)
+    return recorder, out
+
+
 def may_handle_signals() -> bool:
     """Whether a trial may install signal handlers: only in the main thread of a process
     that does not ignore SIGINT (a campaign's worker processes ignore it: their parent
@@ -490,7 +516,7 @@ def may_handle_signals() -> bool:
     )
 
 
-def _open_trial_bus(
+def open_trial_bus(
     stack: contextlib.ExitStack,
     req: TrialRequest,
     sim_cfg: SeekerConfig,
@@ -510,12 +536,21 @@ def _open_trial_bus(
                 "sim_args", req.sim_args, "only with the wire's simulator subprocess (not --twin)"
             )
 
-        twin = stack.enter_context(open_twin(sim_cfg, seed=req.seed, frame_loss=req.frame_loss))
+        mass_scale, friction_scale = req.sim_model
+        twin = stack.enter_context(
+            open_twin(
+                sim_cfg,
+                seed=req.seed,
+                frame_loss=req.frame_loss,
+                mass_scale=mass_scale,
+                friction_scale=friction_scale,
+            )
+        )
         return twin.bus
     spec = req.bus
     if spec is None:
         spec = stack.enter_context(
-            embedded_simulator(sim_cfg, sim_config_path, req.sim_args, req.seed)
+            embedded_simulator(sim_cfg, sim_config_path, req.sim_args + req.model_args(), req.seed)
         )
     bus = open_bus(spec)
     stack.callback(bus.shutdown)
@@ -560,6 +595,7 @@ def _result(
         final_error_m=final_error_m,
         coin_estimate_m=o.coin_estimate_m if o.detect_cycle >= 0 else None,
         max_tracking_error_m=o.max_tracking_error_m,
+        rms_tracking_error_m=o.rms_tracking_error_m,
         cycles=o.cycles,
         deadline_misses=o.deadline_misses,
         stop_reason=reason,

@@ -479,6 +479,102 @@ class SimControlConfig:
     )
 
 
+@dataclass(frozen=True, config=MODEL)
+class IdentifyConfig:
+    """`seeker identify`: the excitation (a Fourier series per joint about the path's start
+    pose, optimised for the regressor's condition number) and the fit."""
+
+    base_frequency_hz: Float = F(
+        0.1, "fundamental of the Fourier excitation: its period is 1 / this [Hz]", gt=0, le=10
+    )
+    harmonics: Int = F(5, "harmonics of the Fourier series per joint", ge=2, le=20)
+    periods: Int = F(2, "periods of the excitation run (each starts and ends at rest)", ge=1, le=20)
+    position_margin_rad: Float = F(
+        0.1, "the excitation stays this far inside arm.joint_limits_rad [rad]", ge=0, le=1
+    )
+    elbow_min_rad: Float = F(
+        0.3, "the elbow stays at least this bent, on its elbow_sign side (singularity) [rad]",
+        ge=0, le=1.5,
+    )
+    speed_fraction: Float = F(
+        0.5, "the excitation may use this fraction of arm.max_joint_speed_rad_s", gt=0, le=1
+    )
+    torque_fraction: Float = F(
+        0.5, "... and this fraction of each torque limit (with the controller's model)", gt=0, le=1
+    )
+    max_condition: Float = F(
+        300.0, "refuse an excitation whose base regressor's condition number exceeds this",
+        ge=1, le=1e9,
+    )
+    design_seed: Int = F(0, "seed of the excitation optimiser's start", ge=0)
+    design_evaluations: Int = F(
+        300, "cost evaluations of the excitation optimiser (Nelder-Mead)", ge=1, le=100_000
+    )
+    filter_cutoff_hz: Float = F(
+        30.0, "zero-phase low-pass (filtfilt) of positions and torques before the fit [Hz]",
+        gt=0, le=200,
+    )
+    trim_s: Float = F(
+        0.2, "samples this close to the start or end of the excitation are not fitted [s]",
+        ge=0, le=10,
+    )
+
+
+def _inertia_at_com(value: tuple[float, ...]) -> tuple[float, ...]:
+    ixx, iyy, izz, ixy, ixz, iyz = value
+    import numpy as np
+
+    tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
+    eig = np.linalg.eigvalsh(tensor)
+    if eig[0] <= 0:
+        raise ValueError("a positive-definite inertia [ixx, iyy, izz, ixy, ixz, iyz] kg·m²")
+    a, b, c = eig
+    if a + b < c * (1 - 1e-9):
+        raise ValueError("a physical inertia: its principal moments obey the triangle inequality")
+    return value
+
+
+_Inertia6 = Annotated[
+    tuple[Float, Float, Float, Float, Float, Float], AfterValidator(_inertia_at_com)
+]
+
+
+@dataclass(frozen=True, config=MODEL)
+class LinkInertial:
+    """One moving body's inertial parameters (everything that turns with its joint)."""
+
+    mass_kg: PosFloat = F(..., "mass [kg]", le=1000)
+    com_m: tuple[Float, Float, Float] = F(
+        ..., "centre of mass in the joint's frame [m]", "three finite numbers [x, y, z]"
+    )
+    inertia_kgm2: _Inertia6 = F(
+        ...,
+        "inertia about the centre of mass [ixx, iyy, izz, ixy, ixz, iyz] [kg·m²]",
+        "positive definite, principal moments obeying the triangle inequality",
+    )
+
+
+@dataclass(frozen=True, config=MODEL)
+class ModelConfig:
+    """The controller's dynamic model written by `seeker identify`: it replaces the URDF's
+    inertias, the rotor inertia and the friction in the controller (computed torque, the
+    torque envelope). The simulator's true arm stays the URDF's. A key left out keeps the
+    URDF's (or arm.armature_kgm2) value."""
+
+    links: tuple[LinkInertial, LinkInertial] | None = F(
+        None, "[[model.links]] shoulder link, then elbow link", "two tables [[model.links]]"
+    )
+    armature_kgm2: tuple[Inertia, Inertia] | None = F(
+        None, "rotor inertia per joint [kg·m²]", "two inertias 0 ≤ x ≤ 10 kg·m²"
+    )
+    viscous_nms_per_rad: tuple[NonNegFloat, NonNegFloat] | None = F(
+        None, "viscous friction per joint [N·m·s/rad]", "two numbers ≥ 0"
+    )
+    coulomb_nm: tuple[NonNegFloat, NonNegFloat] | None = F(
+        None, "Coulomb friction per joint [N·m]", "two numbers ≥ 0"
+    )
+
+
 def default_drives() -> tuple[DriveConfig, DriveConfig]:
     """The simulator's two drives (shoulder, elbow)."""
     return (
@@ -515,6 +611,8 @@ class SeekerConfig:
     ret: ReturnConfig = dc_field(default_factory=ReturnConfig)
     control: ControlConfig = dc_field(default_factory=ControlConfig)
     sim_control: SimControlConfig = dc_field(default_factory=SimControlConfig)
+    identify: IdentifyConfig = dc_field(default_factory=IdentifyConfig)
+    model: ModelConfig = dc_field(default_factory=ModelConfig)
     #: directory the file was loaded from (relative paths such as arm.urdf resolve here)
     base_dir: str = "."
 
@@ -543,4 +641,6 @@ SECTIONS: dict[str, tuple[str, type]] = {
     "return": ("ret", ReturnConfig),
     "control": ("control", ControlConfig),
     "sim_control": ("sim_control", SimControlConfig),
+    "identify": ("identify", IdentifyConfig),
+    "model": ("model", ModelConfig),
 }

@@ -1,0 +1,724 @@
+"""Dynamic identification of the arm: excitation design, regressor, base parameters, fit.
+
+The rigid-body dynamics are linear in the standard parameters of each link (Pinocchio's
+``Inertia.toDynamicParameters``: m, m·c_x, m·c_y, m·c_z, I_xx, I_xy, I_yy, I_xz, I_yz, I_zz
+about the joint frame)::
+
+    τ = Y(q, q̇, q̈) θ + I_a q̈ + b q̇ + F_c tanh(q̇ / ε)
+
+with ``Y`` from ``pin.computeJointTorqueRegressor``, the rotor inertia (armature) ``I_a``,
+the viscous friction ``b`` and the smoothed Coulomb friction ``F_c`` per joint (ε is
+``ArmConfig.coulomb_smoothing_rad_s``, the model the controller feeds forward). Together:
+:func:`standard_regressor` (2 rows per sample, :data:`N_STANDARD` columns).
+
+Not every standard parameter shows in the torques of a planar arm in a horizontal plane (no
+gravity): only combinations of them do. :func:`base_parameters` finds them by QR with column
+pivoting of the regressor stacked over random states (Gautier's method): ``r`` independent
+columns and the matrix ``K`` with β = K θ, so that ``W θ = W[:, independent] β``.
+
+The excitation (:class:`FourierExcitation`) is a finite Fourier series per joint (Swevers
+et al.) that starts and ends at rest at the start pose; :func:`design_excitation`
+optimises its coefficients for the condition number of the base regressor and scales it to
+the largest motion that stays inside the joint, speed and torque limits with margin;
+:func:`check_excitation` verifies that, densely, before anything moves.
+
+:func:`fit` is the least-squares estimate of β with standard errors, the condition number
+and the residual torque; :func:`differentiate` gives joint speeds and accelerations from
+encoder positions with a zero-phase (``scipy.signal.filtfilt``) Butterworth filter.
+
+Everything here is pure numerics on a Pinocchio model (configuration and analysis time: it
+allocates and may raise; never in the 1 kHz cycle).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from drivers.errors import TrialError
+
+#: Pinocchio's order of a link's standard dynamic parameters (Inertia.toDynamicParameters)
+LINK_PARAMETERS = ("m", "mx", "my", "mz", "ixx", "ixy", "iyy", "ixz", "iyz", "izz")
+JOINT_NAMES = ("shoulder", "elbow")
+N_JOINTS = 2
+#: standard parameters: 10 per link, then armature, viscous and Coulomb friction per joint
+N_STANDARD = 10 * N_JOINTS + 3 * N_JOINTS
+
+
+def standard_names() -> tuple[str, ...]:
+    """Names of the standard parameters, in the regressor's column order."""
+    names = [f"link{j + 1}.{p}" for j in range(N_JOINTS) for p in LINK_PARAMETERS]
+    for kind in ("armature", "viscous", "coulomb"):
+        names += [f"{kind}.{JOINT_NAMES[j]}" for j in range(N_JOINTS)]
+    return tuple(names)
+
+
+def standard_parameters(model: pin.Model) -> np.ndarray:
+    """The standard parameter vector θ of a model (links, armature, friction)."""
+    links = [np.asarray(model.inertias[j].toDynamicParameters()) for j in (1, 2)]
+    return np.concatenate(
+        [
+            *links,
+            np.asarray(model.armature, dtype=float),
+            np.asarray(model.damping, dtype=float),
+            np.asarray(model.friction, dtype=float),
+        ]
+    )
+
+
+def standard_regressor(
+    model: pin.Model,
+    q_rad: np.ndarray,
+    dq_rad_s: np.ndarray,
+    ddq_rad_s2: np.ndarray,
+    coulomb_smoothing_rad_s: float,
+) -> np.ndarray:
+    """The regressor W (2N x N_STANDARD) of N samples (arrays N x 2): rows 2k, 2k+1 are the
+    shoulder and elbow torque of sample k, W θ the joint torques [N·m]."""
+    q = np.asarray(q_rad, dtype=float).reshape(-1, N_JOINTS)
+    dq = np.asarray(dq_rad_s, dtype=float).reshape(-1, N_JOINTS)
+    ddq = np.asarray(ddq_rad_s2, dtype=float).reshape(-1, N_JOINTS)
+    n = q.shape[0]
+    data = model.createData()
+    w = np.zeros((N_JOINTS * n, N_STANDARD))
+    links = 10 * N_JOINTS
+    for k in range(n):
+        rows = slice(N_JOINTS * k, N_JOINTS * k + N_JOINTS)
+        w[rows, :links] = pin.computeJointTorqueRegressor(model, data, q[k], dq[k], ddq[k])
+    for j in range(N_JOINTS):
+        w[j::N_JOINTS, links + j] = ddq[:, j]
+        w[j::N_JOINTS, links + N_JOINTS + j] = dq[:, j]
+        w[j::N_JOINTS, links + 2 * N_JOINTS + j] = np.tanh(dq[:, j] / coulomb_smoothing_rad_s)
+    return w
+
+
+# --------------------------------------------------------------------------- base parameters
+
+
+@dataclass(frozen=True)
+class BaseParameters:
+    """The identifiable combinations β = K θ of the standard parameters θ.
+
+    ``independent``: the regressor columns that span it (W_b = W[:, independent]);
+    ``combination``: K (r x N_STANDARD); ``names``: each β as its combination of θ.
+    """
+
+    independent: tuple[int, ...]
+    combination: np.ndarray
+    names: tuple[str, ...]
+
+    @property
+    def count(self) -> int:
+        return len(self.independent)
+
+    def of(self, theta: np.ndarray) -> np.ndarray:
+        """β of a standard parameter vector θ."""
+        result: np.ndarray = self.combination @ np.asarray(theta, dtype=float)
+        return result
+
+    def regressor(self, w_standard: np.ndarray) -> np.ndarray:
+        """The base regressor W_b of a standard regressor W."""
+        result: np.ndarray = w_standard[:, list(self.independent)]
+        return result
+
+
+def _combination_name(row: np.ndarray, names: Sequence[str]) -> str:
+    terms = []
+    for i in np.argsort(-np.abs(row)):
+        c = float(row[i])
+        if abs(c) < 1e-9:
+            break
+        coef = "" if abs(c - 1.0) < 1e-9 else f"{c:.4g}·"
+        terms.append(f"{coef}{names[i]}")
+    return " + ".join(terms).replace("+ -", "- ")
+
+
+def base_parameters(
+    model: pin.Model,
+    coulomb_smoothing_rad_s: float,
+    samples: int = 400,
+    seed: int = 0,
+    rtol: float = 1e-8,
+) -> BaseParameters:
+    """Base parameters of ``model``'s structure: QR with column pivoting of the standard
+    regressor stacked over ``samples`` random states (joint angles over a full turn, speeds
+    and accelerations standard normal). A column whose |R_jj| is below rtol·|R_00| depends
+    on the previous ones: β = θ_b + R₁⁻¹R₂ θ_d."""
+    from scipy.linalg import qr
+
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-math.pi, math.pi, (samples, N_JOINTS))
+    dq = rng.standard_normal((samples, N_JOINTS))
+    ddq = rng.standard_normal((samples, N_JOINTS))
+    w = standard_regressor(model, q, dq, ddq, coulomb_smoothing_rad_s)
+    _, r_mat, piv = qr(w, mode="economic", pivoting=True)
+    diag = np.abs(np.diag(r_mat))
+    rank = int(np.sum(diag > rtol * diag[0]))
+    r1, r2 = r_mat[:rank, :rank], r_mat[:rank, rank:]
+    k_perm = np.hstack([np.eye(rank), np.linalg.solve(r1, r2)])
+    k_perm[np.abs(k_perm) < 1e-10] = 0.0
+    combination = np.zeros((rank, w.shape[1]))
+    combination[:, piv] = k_perm
+    names = standard_names()
+    order = np.argsort(piv[:rank])  # report in the standard order of the leading column
+    independent = tuple(int(piv[i]) for i in order)
+    combination = combination[order]
+    return BaseParameters(
+        independent, combination, tuple(_combination_name(row, names) for row in combination)
+    )
+
+
+# --------------------------------------------------------------------------- the excitation
+
+
+@dataclass(frozen=True)
+class FourierExcitation:
+    """q_i(t) = q0_i + Σ_l (a_il sin(ω_l t) − b_il cos(ω_l t)) / ω_l + Σ_l b_il / ω_l with
+    ω_l = 2π·l·f₀: speeds q̇_i = Σ_l a_il cos(ω_l t) + b_il sin(ω_l t) [rad/s]. The
+    coefficients satisfy Σ_l a_il = 0 and Σ_l ω_l b_il = 0: at t = 0 (and after every
+    period) the arm is at q0 with zero speed and acceleration."""
+
+    q0_rad: tuple[float, float]
+    base_frequency_hz: float
+    a_rad_s: np.ndarray  #: (2, L)
+    b_rad_s: np.ndarray  #: (2, L)
+    periods: int
+
+    @property
+    def duration_s(self) -> float:
+        return self.periods / self.base_frequency_hz
+
+    @property
+    def omegas_rad_s(self) -> np.ndarray:
+        harmonics = self.a_rad_s.shape[1]
+        result: np.ndarray = 2.0 * math.pi * self.base_frequency_hz * np.arange(1, harmonics + 1)
+        return result
+
+    def sample(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(q, q̇, q̈) at times t_s [s], each (N, 2) [rad, rad/s, rad/s²]."""
+        t = np.asarray(t_s, dtype=float).reshape(-1, 1)
+        w = self.omegas_rad_s.reshape(1, -1)
+        s, c = np.sin(w * t), np.cos(w * t)
+        q0 = np.asarray(self.q0_rad).reshape(1, -1)
+        a, b = self.a_rad_s, self.b_rad_s
+        q = q0 + (s / w) @ a.T - (c / w) @ b.T + (b / w).sum(axis=1).reshape(1, -1)
+        dq = c @ a.T + s @ b.T
+        ddq = -(s * w) @ a.T + (c * w) @ b.T
+        return q, dq, ddq
+
+    def scaled(self, factor: float) -> FourierExcitation:
+        """The same shape with every excursion from q0 times ``factor``."""
+        return FourierExcitation(
+            self.q0_rad,
+            self.base_frequency_hz,
+            self.a_rad_s * factor,
+            self.b_rad_s * factor,
+            self.periods,
+        )
+
+
+@dataclass(frozen=True)
+class ExcitationLimits:
+    """What the excitation must stay inside, margins included.
+
+    joint_limits_rad: configured [lower, upper] per joint; position_margin_rad inside them;
+    elbow_min_rad: the elbow stays at least this far from straight (0) on its side
+    (elbow_sign): away from the singularity; speed and torque: at most these fractions of
+    the configured limits (torques predicted with the controller's model)."""
+
+    joint_limits_rad: tuple[tuple[float, float], tuple[float, float]]
+    max_speed_rad_s: tuple[float, float]
+    max_torque_nm: tuple[float, float]
+    position_margin_rad: float
+    speed_fraction: float
+    torque_fraction: float
+    elbow_sign: int
+    elbow_min_rad: float
+
+    def position_bounds(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """The allowed [lower, upper] per joint with the margins (and the elbow's side)."""
+        m = self.position_margin_rad
+        (l0, h0), (l1, h1) = self.joint_limits_rad
+        l1, h1 = l1 + m, h1 - m
+        if self.elbow_sign > 0:
+            l1 = max(l1, self.elbow_min_rad)
+        else:
+            h1 = min(h1, -self.elbow_min_rad)
+        return (l0 + m, h0 - m), (l1, h1)
+
+
+def inverse_dynamics_nm(
+    model: pin.Model,
+    q: np.ndarray,
+    dq: np.ndarray,
+    ddq: np.ndarray,
+    coulomb_smoothing_rad_s: float,
+) -> np.ndarray:
+    """Joint torques (N, 2) [N·m] of the model along (q, q̇, q̈): rigid body, rotors, friction."""
+    w = standard_regressor(model, q, dq, ddq, coulomb_smoothing_rad_s)
+    result: np.ndarray = (w @ standard_parameters(model)).reshape(-1, N_JOINTS)
+    return result
+
+
+@dataclass(frozen=True)
+class ExcitationCheck:
+    """How far an excitation goes: worst ratios to the allowed values (≤ 1 fits)."""
+
+    position_ratio: tuple[float, float]  #: max excursion / room to the bound, per joint
+    speed_ratio: tuple[float, float]
+    torque_ratio: tuple[float, float]
+    peak_torque_nm: tuple[float, float]
+    q_range_rad: tuple[tuple[float, float], tuple[float, float]]
+
+    def worst(self) -> tuple[float, str, int]:
+        """(ratio, limit kind, joint) of the binding limit."""
+        cands = [
+            (r, kind, j)
+            for kind, rs in (
+                ("position", self.position_ratio),
+                ("speed", self.speed_ratio),
+                ("torque", self.torque_ratio),
+            )
+            for j, r in enumerate(rs)
+        ]
+        return max(cands)
+
+
+def measure_excitation(
+    model: pin.Model,
+    exc: FourierExcitation,
+    limits: ExcitationLimits,
+    coulomb_smoothing_rad_s: float,
+    t_s: np.ndarray,
+) -> ExcitationCheck:
+    """The excitation's worst ratios to the limits at the sample times t_s [s]."""
+    q, dq, ddq = exc.sample(t_s)
+    tau = inverse_dynamics_nm(model, q, dq, ddq, coulomb_smoothing_rad_s)
+    bounds = limits.position_bounds()
+    pos, spd, trq, peak, rng = [], [], [], [], []
+    for j in range(N_JOINTS):
+        lo, hi = bounds[j]
+        q0 = exc.q0_rad[j]
+        up = float(q[:, j].max()) - q0
+        down = q0 - float(q[:, j].min())
+        ratio_up = up / (hi - q0) if hi > q0 else math.inf
+        ratio_down = down / (q0 - lo) if q0 > lo else math.inf
+        pos.append(max(ratio_up, ratio_down))
+        spd.append(
+            float(np.abs(dq[:, j]).max()) / (limits.speed_fraction * limits.max_speed_rad_s[j])
+        )
+        peak.append(float(np.abs(tau[:, j]).max()))
+        trq.append(peak[-1] / (limits.torque_fraction * limits.max_torque_nm[j]))
+        rng.append((float(q[:, j].min()), float(q[:, j].max())))
+    return ExcitationCheck(
+        (pos[0], pos[1]),
+        (spd[0], spd[1]),
+        (trq[0], trq[1]),
+        (peak[0], peak[1]),
+        (rng[0], rng[1]),
+    )
+
+
+def _fit_scale(
+    model: pin.Model,
+    shape: FourierExcitation,
+    limits: ExcitationLimits,
+    smoothing: float,
+    t_s: np.ndarray,
+) -> tuple[float, ExcitationCheck]:
+    """The largest factor (≤ 1 of the limits) the excitation shape can be scaled by: linear
+    for positions and speeds, bisection for the torque (quadratic in the scale)."""
+    unit = measure_excitation(model, shape, limits, smoothing, t_s)
+    s = 1.0 / max(max(unit.position_ratio), max(unit.speed_ratio), 1e-12)
+    check = measure_excitation(model, shape.scaled(s), limits, smoothing, t_s)
+    if max(check.torque_ratio) <= 1.0:
+        return s, check
+    lo, hi = 0.0, s
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        if (
+            max(measure_excitation(model, shape.scaled(mid), limits, smoothing, t_s).torque_ratio)
+            <= 1.0
+        ):
+            lo = mid
+        else:
+            hi = mid
+    return lo, measure_excitation(model, shape.scaled(lo), limits, smoothing, t_s)
+
+
+def _constraint_basis(omegas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal bases of the a and b coefficients meeting Σ a_l = 0 and Σ ω_l b_l = 0."""
+    from scipy.linalg import null_space
+
+    return null_space(np.ones((1, len(omegas)))), null_space(omegas.reshape(1, -1))
+
+
+def _shape(
+    z: np.ndarray, q0: tuple[float, float], f0: float, omegas: np.ndarray, periods: int
+) -> FourierExcitation:
+    na, nb = _constraint_basis(omegas)
+    k = na.shape[1]
+    zz = z.reshape(N_JOINTS, 2 * k)
+    a = zz[:, :k] @ na.T
+    b = zz[:, k:] @ nb.T
+    return FourierExcitation(q0, f0, a, b, periods)
+
+
+#: the designed excitation is scaled to this fraction of the largest one the design grid
+#: allows (between its samples a limit may be touched a little earlier)
+DESIGN_BACKOFF = 0.95
+
+
+@dataclass(frozen=True)
+class ExcitationDesign:
+    """The designed excitation, its condition number and how close it comes to the limits."""
+
+    excitation: FourierExcitation
+    condition: float
+    check: ExcitationCheck
+    evaluations: int
+
+
+def excitation_condition(
+    model: pin.Model,
+    base: BaseParameters,
+    exc: FourierExcitation,
+    smoothing: float,
+    t_s: np.ndarray,
+) -> float:
+    """Condition number of the base regressor along the excitation at times t_s [s]."""
+    q, dq, ddq = exc.sample(t_s)
+    wb = base.regressor(standard_regressor(model, q, dq, ddq, smoothing))
+    return float(np.linalg.cond(wb))
+
+
+def design_excitation(
+    model: pin.Model,
+    base: BaseParameters,
+    q0_rad: tuple[float, float],
+    limits: ExcitationLimits,
+    coulomb_smoothing_rad_s: float,
+    *,
+    base_frequency_hz: float,
+    harmonics: int,
+    periods: int,
+    seed: int,
+    evaluations: int,
+    design_samples: int = 120,
+) -> ExcitationDesign:
+    """A Fourier excitation at q0 optimised for the condition number of the base regressor
+    (Nelder–Mead over the coefficients that keep the start and end at rest, each candidate
+    scaled to the largest motion inside the limits), from a seeded random start."""
+    from scipy.optimize import minimize
+
+    omegas = 2.0 * math.pi * base_frequency_hz * np.arange(1, harmonics + 1)
+    t = np.linspace(0.0, 1.0 / base_frequency_hz, design_samples, endpoint=False)
+    dim = N_JOINTS * 2 * (harmonics - 1)
+    rng = np.random.default_rng(seed)
+    z0 = rng.standard_normal(dim)
+
+    def scaled(z: np.ndarray) -> tuple[FourierExcitation, ExcitationCheck]:
+        shape = _shape(z, q0_rad, base_frequency_hz, omegas, periods)
+        s, check = _fit_scale(model, shape, limits, coulomb_smoothing_rad_s, t)
+        return shape.scaled(s), check
+
+    def cost(z: np.ndarray) -> float:
+        if not np.all(np.isfinite(z)) or float(np.linalg.norm(z)) < 1e-9:
+            return 1e6
+        exc, _ = scaled(z)
+        c = excitation_condition(model, base, exc, coulomb_smoothing_rad_s, t)
+        return math.log10(c) if math.isfinite(c) else 1e6
+
+    res = minimize(
+        cost,
+        z0,
+        method="Nelder-Mead",
+        options={"maxfev": evaluations, "xatol": 1e-4, "fatol": 1e-4},
+    )
+    exc, _ = scaled(np.asarray(res.x))
+    exc = exc.scaled(DESIGN_BACKOFF)  # the design grid is coarse: stay clear of the limits
+    check = measure_excitation(model, exc, limits, coulomb_smoothing_rad_s, t)
+    cond = excitation_condition(model, base, exc, coulomb_smoothing_rad_s, t)
+    return ExcitationDesign(exc, cond, check, int(res.nfev))
+
+
+def check_excitation(
+    model: pin.Model,
+    exc: FourierExcitation,
+    limits: ExcitationLimits,
+    coulomb_smoothing_rad_s: float,
+    period_s: float,
+) -> ExcitationCheck:
+    """Verify the excitation at every control period: TrialError in one line naming the
+    joint, the limit and the numbers when it leaves a limit (margins included)."""
+    t = np.arange(0.0, 1.0 / exc.base_frequency_hz, period_s)
+    check = measure_excitation(model, exc, limits, coulomb_smoothing_rad_s, t)
+    ratio, kind, j = check.worst()
+    if ratio <= 1.0 + 1e-9:
+        return check
+    name = JOINT_NAMES[j]
+    if kind == "position":
+        lo, hi = limits.position_bounds()[j]
+        qlo, qhi = check.q_range_rad[j]
+        raise TrialError(
+            f"the excitation would leave the {name} joint limits: it needs "
+            f"[{qlo:.3f}, {qhi:.3f}] rad, arm.joint_limits_rad[{j}] with its "
+            f"{limits.position_margin_rad:g} rad margin allows [{lo:.3f}, {hi:.3f}] rad; "
+            "widen the limits or move the start pose"
+        )
+    if kind == "speed":
+        raise TrialError(
+            f"the excitation would move the {name} at {ratio * limits.speed_fraction:.0%} of "
+            f"arm.max_joint_speed_rad_s[{j}] = {limits.max_speed_rad_s[j]:g} rad/s, over the "
+            f"{limits.speed_fraction:.0%} allowed"
+        )
+    raise TrialError(
+        f"the excitation would need {check.peak_torque_nm[j]:.2f} N·m at the {name}, over "
+        f"{limits.torque_fraction:.0%} of its torque limit {limits.max_torque_nm[j]:.2f} N·m"
+    )
+
+
+# --------------------------------------------------------------------------- the fit
+
+
+def butter_filter(
+    period_s: float, cutoff_hz: float, order: int = 4
+) -> tuple[np.ndarray, np.ndarray]:
+    """Butterworth low-pass coefficients (b, a) for samples every period_s [s]."""
+    from scipy.signal import butter
+
+    b, a = butter(order, cutoff_hz, btype="low", fs=1.0 / period_s)
+    return np.asarray(b), np.asarray(a)
+
+
+def zero_phase(x: np.ndarray, filt: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """x (N, ...) filtered forwards and backwards along axis 0 (no phase lag)."""
+    from scipy.signal import filtfilt
+
+    result: np.ndarray = filtfilt(filt[0], filt[1], x, axis=0)
+    return result
+
+
+def differentiate(
+    q_rad: np.ndarray, period_s: float, filt: tuple[np.ndarray, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(q, q̇, q̈) from encoder positions (N, 2) sampled every period_s [s]: zero-phase
+    low-pass, then central differences."""
+    qf = zero_phase(np.asarray(q_rad, dtype=float), filt)
+    dq = np.gradient(qf, period_s, axis=0)
+    ddq = np.gradient(dq, period_s, axis=0)
+    return qf, dq, ddq
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """The least-squares estimate of the base parameters."""
+
+    beta: np.ndarray  #: estimated base parameters
+    stderr: np.ndarray  #: their standard errors (σ² (W_bᵀ W_b)⁻¹)
+    condition: float  #: condition number of the base regressor of the data
+    residual_rms_nm: tuple[float, float]  #: per joint
+    tau_measured_nm: np.ndarray  #: (N, 2)
+    tau_predicted_nm: np.ndarray  #: (N, 2)
+    samples: int
+
+
+def fit(base: BaseParameters, w_standard: np.ndarray, tau_nm: np.ndarray) -> FitResult:
+    """Ordinary least squares of the stacked torques (N, 2) on the base regressor."""
+    wb = base.regressor(w_standard)
+    y = np.asarray(tau_nm, dtype=float).reshape(-1)
+    beta, _, rank, sv = np.linalg.lstsq(wb, y, rcond=None)
+    if rank < wb.shape[1]:
+        raise TrialError(
+            f"the recorded motion does not identify the model: the base regressor has rank "
+            f"{rank} of {wb.shape[1]}"
+        )
+    resid = y - wb @ beta
+    dof = max(len(y) - wb.shape[1], 1)
+    sigma2 = float(resid @ resid) / dof
+    cov = sigma2 * np.linalg.inv(wb.T @ wb)
+    pred = (wb @ beta).reshape(-1, N_JOINTS)
+    r = resid.reshape(-1, N_JOINTS)
+    rms = np.sqrt(np.mean(r * r, axis=0))
+    return FitResult(
+        beta,
+        np.sqrt(np.diag(cov)),
+        float(sv[0] / sv[-1]),
+        (float(rms[0]), float(rms[1])),
+        y.reshape(-1, N_JOINTS),
+        pred,
+        len(y) // N_JOINTS,
+    )
+
+
+def delayed(x: np.ndarray, delay_samples: float) -> np.ndarray:
+    """x (N, ...) delayed by a (fractional) number of samples, linear interpolation; the
+    first samples repeat x[0]."""
+    n = x.shape[0]
+    t = np.arange(n) - float(delay_samples)
+    i0 = np.clip(np.floor(t).astype(int), 0, n - 1)
+    i1 = np.clip(i0 + 1, 0, n - 1)
+    f = np.clip(t - np.floor(t), 0.0, 1.0).reshape(-1, *([1] * (x.ndim - 1)))
+    f = np.where((t < 0).reshape(f.shape), 0.0, f)
+    result: np.ndarray = (1.0 - f) * x[i0] + f * x[i1]
+    return result
+
+
+#: commanded torque to the torque acting at a feedback sample, in periods: a CST drive
+#: applies the command of cycle k from SYNC k+1 to SYNC k+2 (one-cycle delay), so the torque
+#: acting around sample k is the mean of the commands of cycles k-2 and k-1
+CST_DELAY_PERIODS = 1.5
+
+
+def fit_samples(
+    model: pin.Model,
+    base: BaseParameters,
+    q_rad: np.ndarray,
+    tau_cmd_nm: np.ndarray,
+    period_s: float,
+    coulomb_smoothing_rad_s: float,
+    *,
+    cutoff_hz: float,
+    trim_s: float,
+    delay_periods: tuple[float, float] = (CST_DELAY_PERIODS, CST_DELAY_PERIODS),
+) -> FitResult:
+    """The fit of encoder positions and commanded torques (N x 2, one row per control
+    period): the torques shifted by the actuation delay of each joint [periods] (the CST
+    delay, plus the drive's current-loop time constant), both filtered with the same
+    zero-phase low-pass, speeds and accelerations by central differences, the edges trimmed,
+    least squares on the base regressor."""
+    q = np.asarray(q_rad, dtype=float)
+    if q.shape[0] < 10:
+        raise TrialError(f"{q.shape[0]} samples are too few to identify the model")
+    filt = butter_filter(period_s, cutoff_hz)
+    qf, dq, ddq = differentiate(q, period_s, filt)
+    cmd = np.asarray(tau_cmd_nm, dtype=float)
+    shifted = np.column_stack([delayed(cmd[:, j], delay_periods[j]) for j in range(N_JOINTS)])
+    tau = zero_phase(shifted, filt)
+    k = round(trim_s / period_s)
+    sl = slice(k, q.shape[0] - k)
+    if sl.stop - sl.start < 10:
+        raise TrialError("identify.trim_s leaves too few samples to fit")
+    w = standard_regressor(model, qf[sl], dq[sl], ddq[sl], coulomb_smoothing_rad_s)
+    return fit(base, w, tau[sl])
+
+
+# --------------------------------------------------------------------------- back to a model
+
+
+@dataclass(frozen=True)
+class PhysicalModel:
+    """A physically consistent full parameter set: per moving body mass [kg], centre of mass
+    [m] in the joint frame and inertia about it [kg·m²] (ixx, iyy, izz, ixy, ixz, iyz); per
+    joint rotor inertia [kg·m²], viscous [N·m·s/rad] and Coulomb [N·m] friction."""
+
+    mass_kg: tuple[float, float]
+    com_m: tuple[tuple[float, float, float], tuple[float, float, float]]
+    inertia_kgm2: tuple[tuple[float, ...], tuple[float, ...]]
+    armature_kgm2: tuple[float, float]
+    viscous_nms_per_rad: tuple[float, float]
+    coulomb_nm: tuple[float, float]
+
+
+def _consistent_inertia(tensor: np.ndarray, nominal: np.ndarray) -> np.ndarray:
+    """The inertia about the COM with its in-plane moment izz as given and the out-of-plane
+    moments (which a planar arm's torques never show) the nominal ones, raised where the
+    triangle inequality needs it."""
+    out = nominal.copy()
+    izz = float(tensor[2, 2])
+    out[2, 2] = izz
+    out[0, 2] = out[2, 0] = float(tensor[0, 2])
+    out[1, 2] = out[2, 1] = float(tensor[1, 2])
+    # ixx + iyy >= izz, izz + ixx >= iyy, izz + iyy >= ixx: raise ixx, iyy evenly if needed
+    need = izz - (out[0, 0] + out[1, 1])
+    if need > 0:
+        out[0, 0] += 0.5 * need * 1.01
+        out[1, 1] += 0.5 * need * 1.01
+    for a, b in ((0, 1), (1, 0)):
+        if out[a, a] > out[b, b] + izz:
+            out[a, a] = out[b, b] + izz
+    return out
+
+
+def _project(theta: np.ndarray, kmat: np.ndarray, beta: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """θ moved by the least-norm change of its ``free`` entries that makes K θ = β."""
+    out = theta.copy()
+    out[free] += np.linalg.pinv(kmat[:, free]) @ (beta - kmat @ theta)
+    return out
+
+
+def physical_model(model: pin.Model, base: BaseParameters, beta: np.ndarray) -> PhysicalModel:
+    """A full parameter set that reproduces the base parameters β exactly, close to the
+    nominal model θ₀: (1) the least-norm change θ = θ₀ + K⁺(β − K θ₀); (2) each link's mass,
+    which the torques show only lumped with other parameters, scaled with its identified
+    first moment (the centre of mass stays where the URDF puts it: a heavier link, not a
+    longer one); (3) the least-norm change of the other parameters (masses and first moments
+    held) that restores K θ = β; (4) the moments a planar arm's torques cannot show kept
+    from the nominal model as far as physical consistency allows. TrialError when the result
+    is not physical (a mass or an in-plane inertia not positive, a negative rotor inertia or
+    friction)."""
+    theta0 = standard_parameters(model)
+    kmat = base.combination
+    beta = np.asarray(beta, dtype=float)
+    everything = np.arange(N_STANDARD)
+    theta = _project(theta0, kmat, beta, everything)
+    held = []
+    for j in range(N_JOINTS):
+        i = 10 * j
+        mc0 = float(np.hypot(theta0[i + 1], theta0[i + 2]))
+        if mc0 > 0:
+            theta[i] = theta0[i] * float(np.hypot(theta[i + 1], theta[i + 2])) / mc0
+        held += [i, i + 1, i + 2, i + 3]
+    theta = _project(theta, kmat, beta, np.setdiff1d(everything, held))
+    masses, coms, inertias = [], [], []
+    for j in range(N_JOINTS):
+        p = theta[10 * j : 10 * j + 10]
+        link = pin.Inertia.FromDynamicParameters(p)
+        nominal = model.inertias[j + 1]
+        if not link.mass > 0:
+            raise TrialError(
+                f"the identified mass of link {j + 1} is {link.mass:.4g} kg: not physical"
+            )
+        tensor = _consistent_inertia(np.array(link.inertia), np.array(nominal.inertia))
+        eig = np.linalg.eigvalsh(tensor)
+        if eig[0] <= 0:
+            raise TrialError(
+                f"the identified inertia of link {j + 1} about its centre of mass is not "
+                f"positive definite (izz = {tensor[2, 2]:.4g} kg·m²): not physical"
+            )
+        masses.append(float(link.mass))
+        c = np.array(link.lever)
+        coms.append((float(c[0]), float(c[1]), float(c[2])))
+        inertias.append(
+            tuple(
+                float(v)
+                for v in (
+                    tensor[0, 0],
+                    tensor[1, 1],
+                    tensor[2, 2],
+                    tensor[0, 1],
+                    tensor[0, 2],
+                    tensor[1, 2],
+                )
+            )
+        )
+    rest = theta[10 * N_JOINTS :]
+    for name, values in (
+        ("rotor inertia", rest[0:2]),
+        ("viscous friction", rest[2:4]),
+        ("Coulomb friction", rest[4:6]),
+    ):
+        if float(values.min()) < 0:
+            raise TrialError(f"the identified {name} {values.tolist()} is negative: not physical")
+    return PhysicalModel(
+        (masses[0], masses[1]),
+        (coms[0], coms[1]),
+        (inertias[0], inertias[1]),
+        (float(rest[0]), float(rest[1])),
+        (float(rest[2]), float(rest[3])),
+        (float(rest[4]), float(rest[5])),
+    )
