@@ -1,0 +1,231 @@
+"""``seeker campaign``: reproduce the paper's experiment over many coin positions.
+
+Each trial runs on the in-process digital twin (tools.trial.twin) by default, ``--wire`` on a
+``seeker sim`` subprocess over socketcand. Exit codes: 0 every trial ran, 1 some failed, 2 bad
+input, 130 interrupted by Ctrl-C or SIGTERM (both handled alike: the running trials are
+abandoned, the finished ones kept and summarised, no process left behind; run the same
+command to resume).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+from typing import Any
+
+from tools.cli import argtypes as at
+
+HELP = "run many trials of several policies (each on its own simulator) and summarise them"
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C."""
+
+
+def _positive_int(name: str) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} {text!r} is not an integer; give e.g. 10"
+            ) from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{name} {value} must be at least 1")
+        return value
+
+    return parse
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--policies",
+        type=at.non_empty("a comma-separated list of policies", "optimal,bang-bang"),
+        default=None,
+        help="comma-separated policies (default: all three; radius-optimal is the planner's "
+        "optimum for the sensing radius; a raster runs optimal only)",
+    )
+    parser.add_argument(
+        "--path",
+        choices=("line", "raster"),
+        default=None,
+        help="search path (default: path.kind of --config); raster: coins uniform over the "
+        "rectangle path.raster_origin_m/raster_size_m",
+    )
+    parser.add_argument(
+        "--targets",
+        type=_positive_int("--targets"),
+        default=10,
+        metavar="N",
+        help="number of coin positions over the search interval (default 10)",
+    )
+    parser.add_argument(
+        "--repeats",
+        type=_positive_int("--repeats"),
+        default=1,
+        metavar="K",
+        help="trials per coin position and policy (default 1)",
+    )
+    parser.add_argument(
+        "--seed",
+        type=at.int_in(0, example="0"),
+        default=0,
+        help="seed of the coin positions (default 0)",
+    )
+    parser.add_argument(
+        "--grid",
+        action="store_true",
+        help="coins on a midpoint grid instead of uniform random positions",
+    )
+    parser.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="campaign directory, or an fsspec URL (file://, s3://, gcs://, memory://): "
+        "each worker writes its MCAP there",
+    )
+    parser.add_argument(
+        "--workers",
+        type=_positive_int("--workers"),
+        default=None,
+        metavar="W",
+        help="parallel trials with the local executor: worker processes that live as long "
+        "as the campaign (default: the CPU count; 1 runs them in this process)",
+    )
+    parser.add_argument(
+        "--wire",
+        action="store_true",
+        help="each trial over the wire (a `seeker sim` subprocess on socketcand) instead of "
+        "the in-process twin (the same results, slower)",
+    )
+    parser.add_argument(
+        "--executor",
+        default="local",
+        metavar="local|dask://HOST:PORT",
+        help="local process pool (default) or an existing Dask scheduler",
+    )
+    parser.add_argument(
+        "--config", default=None, metavar="FILE", help="setup TOML (default: the simulator)"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    at.add_live_argument(parser, "each trial while it runs (with --live one worker by default)")
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise Terminated
+
+
+def run(args: argparse.Namespace) -> int:
+    import signal
+
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)  # the CLI's own process only
+    try:
+        return _run(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run(args: argparse.Namespace) -> int:
+    import sys
+
+    from control.plans import line_plan, search_kind
+    from drivers.config import load_config
+    from tools.campaign.run import parse_executor, parse_policies, plan_campaign, run_campaign
+
+    parse_executor(args.executor)
+    run_fn = _live_run_fn(args)
+    cfg = load_config(args.config)
+    raster = search_kind(cfg, args.path) == "raster"  # --path line on a raster file: refused
+    default = "optimal" if raster else "optimal,bang-bang,certainty-equivalence"
+    policies = parse_policies(args.policies or default)
+    path_kind = args.path if args.path and args.path != cfg.path.kind else ""
+    if not raster:  # every policy's plan, refused here rather than in every trial
+        for policy in policies:
+            line_plan(cfg, policy)
+    plan = plan_campaign(
+        policies, args.targets, args.repeats, args.seed, args.grid, cfg, args.config, path_kind
+    )
+    outcome = run_campaign(
+        plan,
+        args.out,
+        cfg=cfg,
+        workers=args.workers,
+        executor=args.executor,
+        progress=not args.no_progress,
+        wire=args.wire,
+        **({"run_fn": run_fn} if run_fn is not None else {}),
+    )
+    if outcome.stopped:
+        done = outcome.ran + outcome.skipped
+        print(
+            f"seeker campaign: interrupted: {done} of {outcome.planned} trials finished; run "
+            "the same command to resume",
+            file=sys.stderr,
+        )
+        return 130
+    print(
+        f"{outcome.planned} trials: {outcome.ran} run, {outcome.skipped} already finished, "
+        f"{len(outcome.failed)} failed"
+        + (f", {len(outcome.retried)} retried after a worker died" if outcome.retried else "")
+    )
+    for trial_id, error in outcome.failed:
+        print(f"  failed {trial_id}: {error}")
+    print(format_table(outcome.summary))
+    print(f"wrote {args.out}/summary.csv and {args.out}/summary.json")
+    return 1 if outcome.failed else 0
+
+
+def _live_run_fn(args: argparse.Namespace) -> Callable[..., Any] | None:
+    """With --live: trials that serve the live view from their worker (one at a time)."""
+    if args.live is None:
+        return None
+    import functools
+
+    from drivers.errors import ConfigError
+    from tools.foxglove.live import campaign_trial, parse_address
+
+    parse_address(args.live)
+    if args.workers is None:  # the live view shows one trial at a time
+        args.workers = 1
+    if args.workers != 1 or args.executor != "local":
+        raise ConfigError("--live", args.live, "one local worker (--workers 1)")
+    print(f"seeker campaign: live view on ws://{args.live} while each trial runs", flush=True)
+    return functools.partial(campaign_trial, args.live)
+
+
+def _fmt(x: object, digits: int = 4) -> str:
+    if isinstance(x, int | float) and math.isfinite(x):
+        return f"{x:.{digits}f}"
+    return "–"
+
+
+def format_table(summary: dict[str, object]) -> str:
+    """The per-policy numbers of summary.json as a plain-text table (raster: its numbers)."""
+    area = summary.get("raster")
+    if isinstance(area, dict):
+        cmp = summary.get("comparison", {})
+        assert isinstance(cmp, dict)
+        return (
+            f"raster: {area['n_found']}/{area['n_trials']} found, mean total "
+            f"{_fmt(area['mean_total_time_s'])} s (predicted "
+            f"{_fmt(area['mean_predicted_total_time_s'])} s), max |measured/predicted - 1| "
+            f"{_fmt(area['max_time_deviation'])}, max final error "
+            f"{_fmt(area['max_final_error_m'] * 1000, 2)} mm\n"
+            f"expected time: optimizer {_fmt(cmp['mc_optimal_s'])} s, naive "
+            f"{_fmt(cmp['mc_naive_s'])} s (saving {_fmt(cmp['mc_saving'] * 100, 1)} %)"
+        )
+    policies = summary.get("policies", {})
+    assert isinstance(policies, dict)
+    lines = [
+        f"{'policy':<23} {'n':>3} {'mean [s]':>9} {'± SE':>7} {'model [s]':>9} "
+        f"{'ratio':>7} {'± SE':>7} {'model':>7} {'paper':>7}"
+    ]
+    for name, e in policies.items():
+        lines.append(
+            f"{name:<23} {e.get('n_found', 0):>3} {_fmt(e.get('mean_total_time_s')):>9} "
+            f"{_fmt(e.get('sem_total_time_s')):>7} {_fmt(e.get('model_expected_time_s')):>9} "
+            f"{_fmt(e.get('ratio_to_optimal')):>7} {_fmt(e.get('ratio_sem')):>7} "
+            f"{_fmt(e.get('model_ratio_to_optimal')):>7} {_fmt(e.get('paper_ratio_to_optimal')):>7}"
+        )
+    return "\n".join(lines)
