@@ -96,6 +96,27 @@ def _refuse_room(limits: ExcitationLimits, q0: tuple[float, float]) -> None:
             )
 
 
+_LIMIT_KEYS = {
+    "position": ("joint limits", "arm.joint_limits_rad"),
+    "speed": ("speed limit", "arm.max_joint_speed_rad_s or identify.speed_fraction"),
+    "torque": ("torque limit", "the torque limits or identify.torque_fraction"),
+}
+
+
+def _poor_excitation(condition: float, max_condition: float, check: ExcitationCheck) -> str:
+    """One line: an identifying excitation would leave the limit that bounds the best one."""
+    _, kind, j = check.worst()
+    what, key = _LIMIT_KEYS[kind]
+    name = ("shoulder", "elbow")[j]
+    if kind == "position":
+        key = f"{key}[{j}]"
+    return (
+        f"an identifying excitation would leave the {name} {what}: the best one inside them "
+        f"has condition number {condition:.3g} > identify.max_condition {max_condition:g}; "
+        f"widen {key}"
+    )
+
+
 def plan_identification(cfg: SeekerConfig, robot: Robot) -> IdentificationPlan:
     """Design and check the excitation of ``cfg`` (see the module docstring); TrialError in
     one line when it cannot stay inside the limits or would identify poorly."""
@@ -127,13 +148,7 @@ def plan_identification(cfg: SeekerConfig, robot: Robot) -> IdentificationPlan:
     )
     check = check_excitation(robot.model, design.excitation, limits, smoothing, period_s)
     if not (design.condition <= idf.max_condition):
-        _, kind, j = check.worst()
-        raise TrialError(
-            f"the best excitation inside the limits identifies poorly: condition number "
-            f"{design.condition:.3g} > identify.max_condition {idf.max_condition:g} (its "
-            f"motion is bounded by the {('shoulder', 'elbow')[j]} {kind} limit): widen "
-            "arm.joint_limits_rad or raise the speed and torque fractions of [identify]"
-        )
+        raise TrialError(_poor_excitation(design.condition, idf.max_condition, check))
     n = round(design.excitation.duration_s / period_s) + 1
     q, dq, ddq = design.excitation.sample(np.arange(n) * period_s)
     x, v, a = task_space_table(robot.model, robot.tool_frame_id, q, dq, ddq)

@@ -584,13 +584,16 @@ def fit_samples(
     *,
     cutoff_hz: float,
     trim_s: float,
+    min_speed_rad_s: float = 0.0,
     delay_periods: tuple[float, float] = (CST_DELAY_PERIODS, CST_DELAY_PERIODS),
 ) -> FitResult:
     """The fit of encoder positions and commanded torques (N x 2, one row per control
     period): the torques shifted by the actuation delay of each joint [periods] (the CST
     delay, plus the drive's current-loop time constant), both filtered with the same
-    zero-phase low-pass, speeds and accelerations by central differences, the edges trimmed,
-    least squares on the base regressor."""
+    zero-phase low-pass, speeds and accelerations by central differences, the edges trimmed
+    and the samples where a joint moves slower than min_speed_rad_s left out (there Coulomb
+    friction switches, faster than the low-pass passes), least squares on the base
+    regressor."""
     q = np.asarray(q_rad, dtype=float)
     if q.shape[0] < 10:
         raise TrialError(f"{q.shape[0]} samples are too few to identify the model")
@@ -600,11 +603,16 @@ def fit_samples(
     shifted = np.column_stack([delayed(cmd[:, j], delay_periods[j]) for j in range(N_JOINTS)])
     tau = zero_phase(shifted, filt)
     k = round(trim_s / period_s)
-    sl = slice(k, q.shape[0] - k)
-    if sl.stop - sl.start < 10:
-        raise TrialError("identify.trim_s leaves too few samples to fit")
-    w = standard_regressor(model, qf[sl], dq[sl], ddq[sl], coulomb_smoothing_rad_s)
-    return fit(base, w, tau[sl])
+    keep = np.zeros(q.shape[0], dtype=bool)
+    keep[k : q.shape[0] - k] = True
+    keep &= np.all(np.abs(dq) >= min_speed_rad_s, axis=1)
+    if int(keep.sum()) < 10:
+        raise TrialError(
+            f"{int(keep.sum())} samples are left to fit after identify.trim_s and "
+            "identify.min_speed_rad_s: lower them or lengthen the excitation"
+        )
+    w = standard_regressor(model, qf[keep], dq[keep], ddq[keep], coulomb_smoothing_rad_s)
+    return fit(base, w, tau[keep])
 
 
 # --------------------------------------------------------------------------- back to a model

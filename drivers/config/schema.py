@@ -511,8 +511,15 @@ class IdentifyConfig:
         300, "cost evaluations of the excitation optimiser (Nelder-Mead)", ge=1, le=100_000
     )
     filter_cutoff_hz: Float = F(
-        30.0, "zero-phase low-pass (filtfilt) of positions and torques before the fit [Hz]",
+        10.0, "zero-phase low-pass (filtfilt) of positions and torques before the fit [Hz]",
         gt=0, le=200,
+    )
+    min_speed_rad_s: Float = F(
+        0.5,
+        "samples where a joint moves slower than this are not fitted: Coulomb friction "
+        "switches there, faster than the low-pass passes [rad/s]",
+        ge=0,
+        le=100,
     )
     trim_s: Float = F(
         0.2, "samples this close to the start or end of the excitation are not fitted [s]",

@@ -294,6 +294,7 @@ def _fit(
         robot.coulomb_smoothing_rad_s,
         cutoff_hz=idf.filter_cutoff_hz,
         trim_s=idf.trim_s,
+        min_speed_rad_s=idf.min_speed_rad_s,
         delay_periods=torque_delay_periods(cfg),
     )
     physical = physical_model(robot.model, plan.base, fit.beta)
