@@ -42,8 +42,12 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 DEFAULT_PORT = 29536
-SUBCOMMANDS = {"plan", "sim", "bus", "dump", "probe", "trial", "campaign", "report", "bench"}
-HARDWARE = re.compile(r"(-i|--interface)[ =]socketcan\b|\bcan0\b|\bmy-arm\.toml\b|\byour\.toml\b")
+SUBCOMMANDS = {
+    "plan", "sim", "bus", "dump", "probe", "identify", "trial", "campaign", "report", "bench"
+}
+HARDWARE = re.compile(
+    r"(-i|--interface)[ =]socketcan\b|\bcan0\b|\bmy-arm(\.identified)?\.toml\b|\byour\.toml\b"
+)
 TEMPLATE = re.compile(r"\.\.\.|…|<[^>]*>|\b(N|PORT|HOST|FILE|DIR)\b")
 EXIT_HINT = re.compile(r"\bexit (\d+)\b")
 # make targets that are checked with `make -n`: the suite itself, and the full benchmark run
