@@ -527,10 +527,25 @@ class FitResult:
     samples: int
 
 
-def fit(base: BaseParameters, w_standard: np.ndarray, tau_nm: np.ndarray) -> FitResult:
-    """Ordinary least squares of the stacked torques (N, 2) on the base regressor."""
-    wb = base.regressor(w_standard)
-    y = np.asarray(tau_nm, dtype=float).reshape(-1)
+def fit(
+    base: BaseParameters,
+    w_standard: np.ndarray,
+    tau_nm: np.ndarray,
+    rows: np.ndarray | None = None,
+    correlated_samples: float = 1.0,
+) -> FitResult:
+    """Ordinary least squares of the stacked torques (N, 2) on the base regressor, on the
+    stacked rows ``rows`` selects (a boolean mask of 2N; None: all). The residuals of
+    low-pass-filtered data are correlated over about ``correlated_samples`` samples: the
+    covariance of the estimate is scaled by it (an effective-sample-size correction), so that
+    the standard errors are not those of 2N independent samples. Rows left out read NaN in
+    ``tau_measured_nm``/``tau_predicted_nm``."""
+    wb_all = base.regressor(w_standard)
+    y_all = np.asarray(tau_nm, dtype=float).reshape(-1)
+    sel = np.ones(len(y_all), dtype=bool) if rows is None else np.asarray(rows, dtype=bool)
+    wb, y = wb_all[sel], y_all[sel]
+    if len(y) <= wb.shape[1]:
+        raise TrialError(f"{len(y)} torque samples cannot identify {wb.shape[1]} parameters")
     beta, _, rank, sv = np.linalg.lstsq(wb, y, rcond=None)
     if rank < wb.shape[1]:
         raise TrialError(
@@ -540,18 +555,19 @@ def fit(base: BaseParameters, w_standard: np.ndarray, tau_nm: np.ndarray) -> Fit
     resid = y - wb @ beta
     dof = max(len(y) - wb.shape[1], 1)
     sigma2 = float(resid @ resid) / dof
-    cov = sigma2 * np.linalg.inv(wb.T @ wb)
-    pred = (wb @ beta).reshape(-1, N_JOINTS)
-    r = resid.reshape(-1, N_JOINTS)
-    rms = np.sqrt(np.mean(r * r, axis=0))
+    cov = max(correlated_samples, 1.0) * sigma2 * np.linalg.inv(wb.T @ wb)
+    measured = np.where(sel, y_all, np.nan).reshape(-1, N_JOINTS)
+    predicted = np.where(sel, wb_all @ beta, np.nan).reshape(-1, N_JOINTS)
+    r = measured - predicted
+    rms = np.sqrt(np.nanmean(r * r, axis=0))
     return FitResult(
         beta,
         np.sqrt(np.diag(cov)),
         float(sv[0] / sv[-1]),
         (float(rms[0]), float(rms[1])),
-        y.reshape(-1, N_JOINTS),
-        pred,
-        len(y) // N_JOINTS,
+        measured,
+        predicted,
+        y_all.size // N_JOINTS,
     )
 
 
@@ -566,6 +582,35 @@ def delayed(x: np.ndarray, delay_samples: float) -> np.ndarray:
     f = np.where((t < 0).reshape(f.shape), 0.0, f)
     result: np.ndarray = (1.0 - f) * x[i0] + f * x[i1]
     return result
+
+
+#: a position sample whose second difference exceeds this many times the 99th percentile
+#: of all of them is not a measurement (see :func:`despike`)
+SPIKE_FACTOR = 10.0
+
+
+def despike(q_rad: np.ndarray) -> tuple[np.ndarray, int]:
+    """Positions (N, 2) with isolated outliers replaced by linear interpolation: a sample the
+    control loop extrapolated because a drive's TPDO came late (``control.feedback``) is not
+    the encoder's, and differentiated twice it would be a large acceleration spike. Flagged:
+    samples (and their neighbours) whose second difference exceeds SPIKE_FACTOR times the
+    99th percentile of the second differences. Returns (positions, samples replaced)."""
+    q = np.array(q_rad, dtype=float)
+    n = q.shape[0]
+    d2 = np.zeros_like(q)
+    d2[1:-1] = q[:-2] - 2.0 * q[1:-1] + q[2:]
+    idx = np.arange(n)
+    replaced = 0
+    for j in range(q.shape[1]):
+        a = np.abs(d2[:, j])
+        thr = SPIKE_FACTOR * max(float(np.percentile(a[1:-1], 99.0)), 1e-12)
+        bad = a > thr
+        bad[1:] |= bad[:-1].copy()
+        bad[:-1] |= (a > thr)[1:]
+        if bad.any() and not bad.all():
+            q[bad, j] = np.interp(idx[bad], idx[~bad], q[~bad, j])
+            replaced += int(bad.sum())
+    return q, replaced
 
 
 #: commanded torque to the torque acting at a feedback sample, in periods: a CST drive
@@ -588,31 +633,34 @@ def fit_samples(
     delay_periods: tuple[float, float] = (CST_DELAY_PERIODS, CST_DELAY_PERIODS),
 ) -> FitResult:
     """The fit of encoder positions and commanded torques (N x 2, one row per control
-    period): the torques shifted by the actuation delay of each joint [periods] (the CST
-    delay, plus the drive's current-loop time constant), both filtered with the same
+    period): the positions despiked (:func:`despike`), the torques shifted by the actuation
+    delay of each joint [periods] (the CST delay, plus the drive's current-loop time
+    constant), both filtered with the same
     zero-phase low-pass, speeds and accelerations by central differences, the edges trimmed
-    and the samples where a joint moves slower than min_speed_rad_s left out (there Coulomb
-    friction switches, faster than the low-pass passes), least squares on the base
-    regressor."""
+    and each joint's torque left out where that joint moves slower than min_speed_rad_s
+    (there Coulomb friction switches, faster than the low-pass passes), least squares on the
+    base regressor with standard errors for the filter's correlation."""
     q = np.asarray(q_rad, dtype=float)
     if q.shape[0] < 10:
         raise TrialError(f"{q.shape[0]} samples are too few to identify the model")
     filt = butter_filter(period_s, cutoff_hz)
-    qf, dq, ddq = differentiate(q, period_s, filt)
+    qf, dq, ddq = differentiate(despike(q)[0], period_s, filt)
     cmd = np.asarray(tau_cmd_nm, dtype=float)
     shifted = np.column_stack([delayed(cmd[:, j], delay_periods[j]) for j in range(N_JOINTS)])
     tau = zero_phase(shifted, filt)
     k = round(trim_s / period_s)
-    keep = np.zeros(q.shape[0], dtype=bool)
-    keep[k : q.shape[0] - k] = True
-    keep &= np.all(np.abs(dq) >= min_speed_rad_s, axis=1)
-    if int(keep.sum()) < 10:
+    sl = slice(k, q.shape[0] - k)
+    # a joint's torque row is fitted while that joint moves: its Coulomb friction switches
+    # at rest, faster than the low-pass passes
+    rows = (np.abs(dq[sl]) >= min_speed_rad_s).reshape(-1)
+    if int(rows.sum()) < 10:
         raise TrialError(
-            f"{int(keep.sum())} samples are left to fit after identify.trim_s and "
+            f"{int(rows.sum())} samples are left to fit after identify.trim_s and "
             "identify.min_speed_rad_s: lower them or lengthen the excitation"
         )
-    w = standard_regressor(model, qf[keep], dq[keep], ddq[keep], coulomb_smoothing_rad_s)
-    return fit(base, w, tau[keep])
+    w = standard_regressor(model, qf[sl], dq[sl], ddq[sl], coulomb_smoothing_rad_s)
+    correlated = 1.0 / (2.0 * cutoff_hz * period_s)  # samples per independent one
+    return fit(base, w, tau[sl], rows, correlated)
 
 
 # --------------------------------------------------------------------------- back to a model

@@ -147,6 +147,12 @@ class JointReference:
     def path_coordinate(self, x_m: float, y_m: float) -> float:
         return float(self.sva[0])
 
+    def points_m(self, n: int) -> np.ndarray:
+        """About n tool positions (x, y) [m] along the trajectory (for a scene's polyline)."""
+        step = max(1, self._x.shape[0] // max(n, 1))
+        result: np.ndarray = self._x[::step].copy()
+        return result
+
     def box_m(self) -> tuple[float, float, float, float]:
         """Bounding box (x_min, y_min, x_max, y_max) [m] of the tool's motion."""
         lo, hi = self._x.min(axis=0), self._x.max(axis=0)

@@ -233,3 +233,51 @@ def test_apply_model_leaves_out_keys_unchanged() -> None:
     assert list(model.friction) == [0.5, 0.25]
     assert list(model.damping) == list(ROBOT.model.damping)
     assert model.inertias[1].mass == ROBOT.model.inertias[1].mass
+
+
+def _reference() -> object:
+    from control.joint_reference import JointReference, task_space_table
+    from planner.path_returns import StraightReturn
+
+    exc = FourierExcitation((1.8, 0.9), 0.5, np.array([[0.3, -0.3]] * 2), np.zeros((2, 2)), 1)
+    t = np.arange(0.0, exc.duration_s + 1e-9, 1e-3)
+    x, v, a = task_space_table(ROBOT.model, ROBOT.tool_frame_id, *exc.sample(t))
+    return JointReference("test", x, v, a, 1e-3, StraightReturn(2.0, 2.0, 200.0)), x, v
+
+
+def test_the_joint_reference_interpolates_holds_at_its_end_and_brakes_to_rest() -> None:
+    from control.reference import Phase
+
+    ref, x, v = _reference()  # type: ignore[misc]
+    assert ref.step(0.5005) is Phase.SEARCH
+    np.testing.assert_allclose(ref.x_m, 0.5 * (x[500] + x[501]), atol=1e-12)
+    np.testing.assert_allclose(ref.v_mps, 0.5 * (v[500] + v[501]), atol=1e-12)
+    assert not ref.detect(0.1)  # the sensor plays no part
+    assert ref.step(5.0) is Phase.HOLD and ref.search_finished
+    np.testing.assert_allclose(ref.x_m, x[-1], atol=1e-12)
+    ref2, _, _ = _reference()  # type: ignore[misc]
+    ref2.step(0.5)
+    assert float(np.hypot(*ref2.v_mps)) > 0.01
+    ref2.brake(2.0, 200.0)
+    phase = Phase.BRAKE
+    for _ in range(5000):
+        phase = ref2.step(0.0)
+        if phase is Phase.HOLD:
+            break
+    assert phase is Phase.HOLD and not ref2.search_finished
+    assert float(np.hypot(*ref2.v_mps)) == 0.0
+
+
+def test_the_sample_sink_keeps_excitation_cycles_only_and_counts_overflow() -> None:
+    from control.telemetry import CycleRecord
+    from tools.trial.identify import SampleSink
+
+    sink = SampleSink(2)
+    rec = CycleRecord(0, 0.1, 0.2, 0, 0, 1.5, -0.5, 1.4, -0.4, 0, 0, 0, 0, 0, 0, 0, 0, 0, "search")
+    sink.cycle(rec._replace(phase="settle"))
+    sink.cycle(rec)
+    sink.cycle(rec._replace(q1_rad=0.3))
+    sink.cycle(rec)
+    assert sink.count == 2 and sink.dropped == 1
+    np.testing.assert_array_equal(sink.q_rad[:, 0], [0.1, 0.3])
+    np.testing.assert_array_equal(sink.tau_cmd_nm[0], [1.5, -0.5])

@@ -37,7 +37,7 @@ from control.identification import (
 )
 from control.loop import LoopOutcome, Pacing
 from control.safety import StopReason
-from control.telemetry import CycleRecord, LogLevel
+from control.telemetry import CycleRecord, NullSink
 from control.trial import loop_for, run_loop
 from drivers.bus import BusSpec
 from drivers.cia301 import connect_network, release_network
@@ -80,10 +80,11 @@ class IdentifyRequest:
         )
 
 
-class SampleSink:
-    """Keeps q [rad] and the commanded torque [N·m] of every cycle the reference is in its
-    excitation (phase "search"), in arrays preallocated for ``capacity`` cycles; the other
-    telemetry is discarded (a :class:`~control.telemetry.TelemetrySink`, O(1) per call)."""
+class SampleSink(NullSink):
+    """Keeps q [rad] and the commanded and actual torques [N·m] of every cycle the reference
+    is in its excitation (phase "search"), in arrays preallocated for ``capacity`` cycles;
+    the other telemetry is discarded (a :class:`~control.telemetry.TelemetrySink`, O(1) per
+    call, never blocks)."""
 
     def __init__(self, capacity: int) -> None:
         self.q_rad = np.zeros((capacity, 2))
@@ -106,21 +107,6 @@ class SampleSink:
         self.tau_meas_nm[n, 0] = rec.tau1_meas_nm
         self.tau_meas_nm[n, 1] = rec.tau2_meas_nm
         self.count = n + 1
-
-    def can_frame(self, ts_ns: int, arbitration_id: int, data: bytes, is_rx: bool) -> None:
-        return None
-
-    def segments(self, ts_ns: int, phase: str, segments: list[dict[str, float]]) -> None:
-        return None
-
-    def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
-        return None
-
-    def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
-        return None
-
-    def summary(self, ts_ns: int, result: dict[str, object]) -> None:
-        return None
 
 
 @dataclass
@@ -151,6 +137,7 @@ class IdentifyResult:
     def to_json_dict(self) -> dict[str, Any]:
         plan = self.plan
         d: dict[str, Any] = {
+            "identified": self.fit is not None,
             "stop_reason": self.outcome.reason.value,
             "stop_message": self.outcome.message,
             "excitation_s": plan.duration_s,
@@ -175,14 +162,11 @@ class IdentifyResult:
 
 
 def _meta(cfg: SeekerConfig, plan: IdentificationPlan, req: IdentifyRequest) -> dict[str, Any]:
-    ref = plan.reference
-    n = ref._x.shape[0]
-    step = max(1, n // 400)
     return {
         "policy": EXCITATION_LABEL,
         "coin_s_m": 0.0,
         "coin_xy_m": list(plan.start_xy_m),
-        "path_points_m": ref._x[::step].tolist(),
+        "path_points_m": plan.reference.points_m(400).tolist(),
         "sensing_radius_m": cfg.sensor.sensing_radius_m,
         "pace": req.pace.value,
         "dry_run": False,
@@ -402,7 +386,9 @@ def text_report(result: IdentifyResult) -> str:
     lines = [
         f"excitation  {plan.duration_s:g} s Fourier series ({exc.a_rad_s.shape[1]} harmonics, "
         f"{exc.base_frequency_hz:g} Hz), design condition number {plan.design.condition:.4g}",
-        f"result      {o.reason.value}: {o.message}",
+        "result      the excitation ran to its end"
+        if result.completed
+        else f"result      {o.reason.value}: {o.message}",
         f"tracking    max {o.max_tracking_error_m * 1000:.2f} mm, "
         f"RMS {o.rms_tracking_error_m * 1000:.3f} mm",
     ]
