@@ -76,7 +76,8 @@ def main() -> int:
     )
     print(
         f"Excitation condition number {res.plan.design.condition:.3g} (design), "
-        f"{f.condition:.3g} (recorded data); {f.samples} samples fitted; residual torque RMS "
+        f"{f.condition:.3g} (recorded data); {f.samples} samples, {f.rows_fitted} joint torques "
+        "fitted; residual torque RMS "
         f"{f.residual_rms_nm[0] * 1e3:.2f} / {f.residual_rms_nm[1] * 1e3:.2f} mN·m "
         "(shoulder / elbow).\n"
     )

@@ -525,6 +525,7 @@ class FitResult:
     tau_measured_nm: np.ndarray  #: (N, 2)
     tau_predicted_nm: np.ndarray  #: (N, 2)
     samples: int
+    rows_fitted: int  #: joint torque samples in the fit (of 2 · samples)
 
 
 def fit(
@@ -568,6 +569,7 @@ def fit(
         measured,
         predicted,
         y_all.size // N_JOINTS,
+        len(y),
     )
 
 

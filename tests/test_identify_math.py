@@ -155,7 +155,7 @@ def _table(beta: np.ndarray) -> str:
         base = BASE
 
     class _Fit:
-        samples, condition, residual_rms_nm = 1, 1.0, (0.0, 0.0)
+        samples, rows_fitted, condition, residual_rms_nm = 1, 2, 1.0, (0.0, 0.0)
         stderr = np.zeros(BASE.count)
 
     _Fit.beta = beta  # type: ignore[attr-defined]

@@ -516,8 +516,8 @@ class IdentifyConfig:
     )
     min_speed_rad_s: Float = F(
         0.5,
-        "samples where a joint moves slower than this are not fitted: Coulomb friction "
-        "switches there, faster than the low-pass passes [rad/s]",
+        "a joint's torque is not fitted where that joint moves slower than this: Coulomb "
+        "friction switches there, faster than the low-pass passes [rad/s]",
         ge=0,
         le=100,
     )

@@ -154,6 +154,7 @@ class IdentifyResult:
             d["condition"] = f.condition
             d["residual_rms_nm"] = list(f.residual_rms_nm)
             d["samples"] = f.samples
+            d["rows_fitted"] = f.rows_fitted
             d["base_parameters"] = [
                 {"name": n, "value": float(v), "stderr": float(e)}
                 for n, v, e in zip(plan.base.names, f.beta, f.stderr, strict=True)
@@ -397,8 +398,8 @@ def text_report(result: IdentifyResult) -> str:
         return "\n".join(lines)
     f = result.fit
     lines += [
-        f"fit         {f.samples} samples; measured torque: the commanded torque delayed by the "
-        "CST cycle and the current loop",
+        f"fit         {f.rows_fitted} joint torques of {f.samples} samples; measured torque: "
+        "the commanded torque delayed by the CST cycle and the current loop",
         f"condition   {f.condition:.4g}",
         f"residual    RMS {f.residual_rms_nm[0]:.4f} N·m shoulder, "
         f"{f.residual_rms_nm[1]:.4f} N·m elbow",
