@@ -24,7 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from control.loop import Pacing  # noqa: E402
-from drivers.config import config_from_dict, load_config  # noqa: E402
+from drivers.validation import config_from_dict, load_config  # noqa: E402
 from tools.trial.identify import (  # noqa: E402
     IdentifyRequest,
     run_identification,

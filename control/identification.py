@@ -38,6 +38,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg import null_space, qr
+from scipy.optimize import minimize
+from scipy.signal import butter, filtfilt
 
 from drivers.errors import TrialError
 
@@ -148,8 +151,6 @@ def base_parameters(
     regressor stacked over ``samples`` random states (joint angles over a full turn, speeds
     and accelerations standard normal). A column whose |R_jj| is below rtol·|R_00| depends
     on the previous ones: β = θ_b + R₁⁻¹R₂ θ_d."""
-    from scipy.linalg import qr
-
     rng = np.random.default_rng(seed)
     q = rng.uniform(-math.pi, math.pi, (samples, N_JOINTS))
     dq = rng.standard_normal((samples, N_JOINTS))
@@ -352,8 +353,6 @@ def _fit_scale(
 
 def _constraint_basis(omegas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Orthonormal bases of the a and b coefficients meeting Σ a_l = 0 and Σ ω_l b_l = 0."""
-    from scipy.linalg import null_space
-
     return null_space(np.ones((1, len(omegas)))), null_space(omegas.reshape(1, -1))
 
 
@@ -413,8 +412,6 @@ def design_excitation(
     """A Fourier excitation at q0 optimised for the condition number of the base regressor
     (Nelder–Mead over the coefficients that keep the start and end at rest, each candidate
     scaled to the largest motion inside the limits), from a seeded random start."""
-    from scipy.optimize import minimize
-
     omegas = 2.0 * math.pi * base_frequency_hz * np.arange(1, harmonics + 1)
     t = np.linspace(0.0, 1.0 / base_frequency_hz, design_samples, endpoint=False)
     dim = N_JOINTS * 2 * (harmonics - 1)
@@ -489,16 +486,12 @@ def butter_filter(
     period_s: float, cutoff_hz: float, order: int = 4
 ) -> tuple[np.ndarray, np.ndarray]:
     """Butterworth low-pass coefficients (b, a) for samples every period_s [s]."""
-    from scipy.signal import butter
-
     b, a = butter(order, cutoff_hz, btype="low", fs=1.0 / period_s)
     return np.asarray(b), np.asarray(a)
 
 
 def zero_phase(x: np.ndarray, filt: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """x (N, ...) filtered forwards and backwards along axis 0 (no phase lag)."""
-    from scipy.signal import filtfilt
-
     result: np.ndarray = filtfilt(filt[0], filt[1], x, axis=0)
     return result
 

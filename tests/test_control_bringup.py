@@ -1,6 +1,6 @@
 """Bring-up against a simulator posing as other hardware; packaged EDS lookup; RT defaults.
 
-The simulator runs in-process (``sim.simulator.run_embedded`` on a free port) from its own
+The simulator runs in-process (``sim.embedded.run_embedded`` on a free port) from its own
 configuration (what the hardware is); the controller's bring-up keeps the default one.
 """
 
@@ -20,9 +20,10 @@ from control.pacing import RealtimeContext
 from control.telemetry import NullSink
 from drivers.bus import open_bus, socketcand_spec
 from drivers.cia402 import DriveState, Obj
-from drivers.config import ControlConfig, SeekerConfig, load_config
+from drivers.config import ControlConfig, SeekerConfig
 from drivers.errors import DeviceError, IdentityMismatchError
-from sim.simulator import EmbeddedSimulator, run_embedded
+from drivers.validation import load_config
+from sim.embedded import EmbeddedSimulator, run_embedded
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = SeekerConfig()

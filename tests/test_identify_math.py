@@ -22,9 +22,10 @@ from control.identification import (
     standard_parameters,
     standard_regressor,
 )
-from drivers.config import SeekerConfig, load_config
+from drivers.config import SeekerConfig
 from drivers.errors import ConfigError, TrialError
 from drivers.robot import apply_model, load_robot
+from drivers.validation import load_config
 
 CFG = SeekerConfig()
 ROBOT = load_robot(CFG)

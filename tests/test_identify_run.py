@@ -22,8 +22,9 @@ import pytest
 
 from control.loop import Pacing
 from drivers.bus import BusSpec, open_bus
-from drivers.config import SeekerConfig, load_config
+from drivers.config import SeekerConfig
 from drivers.robot import load_robot
+from drivers.validation import load_config
 from tests.test_control_trial import BusLog, _assert_arm_stops, _disabled
 from tools.trial.identify import IdentifyRequest, IdentifyResult, run_identification
 from tools.trial.runner import TrialRequest, embedded_simulator, run_trial

@@ -17,6 +17,8 @@ from dataclasses import field as dc_field
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
+import can
+import numpy as np
 from pydantic import AfterValidator, ConfigDict, Field, Strict
 from pydantic.dataclasses import dataclass
 
@@ -56,8 +58,6 @@ def _transmission_type(value: int) -> int:
 
 
 def _interface(value: str) -> str:
-    import can  # python-can's registry of interfaces (plugins included)
-
     if value and value not in can.interfaces.VALID_INTERFACES:
         raise ValueError("a python-can interface")
     return value
@@ -529,8 +529,6 @@ class IdentifyConfig:
 
 def _inertia_at_com(value: tuple[float, ...]) -> tuple[float, ...]:
     ixx, iyy, izz, ixy, ixz, iyz = value
-    import numpy as np
-
     tensor = np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]])
     eig = np.linalg.eigvalsh(tensor)
     if eig[0] <= 0:

@@ -16,69 +16,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+from pathlib import Path
 
-from tools.cli import argtypes as at
-
-HELP = "identify the arm's dynamic model (excitation, least-squares fit, config overlay)"
-
-
-def add_sim_model_arguments(parser: argparse.ArgumentParser) -> None:
-    """--sim-mass-scale/--sim-friction-scale: the embedded simulator's (wire or --twin)
-    known model error, as ``seeker sim --mass-scale/--friction-scale``."""
-    parser.add_argument(
-        "--sim-mass-scale",
-        type=at.positive_float(example="1.5"),
-        default=1.0,
-        metavar="X",
-        help="the embedded simulator's link masses and inertias times X (seeker sim "
-        "--mass-scale; not with bus options)",
-    )
-    parser.add_argument(
-        "--sim-friction-scale",
-        type=at.non_negative_float(example="3"),
-        default=1.0,
-        metavar="X",
-        help="the embedded simulator's friction times X (seeker sim --friction-scale)",
-    )
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    from tools.cli.busopts import add_bus_arguments
-
-    parser.add_argument("--out", default=None, metavar="FILE.mcap", help="record the run to MCAP")
-    parser.add_argument(
-        "--model-out",
-        default=None,
-        metavar="FILE.toml",
-        help="write the configuration with the identified [model] here (default: "
-        "<config>.identified.toml beside --config, else identified.toml)",
-    )
-    parser.add_argument(
-        "--plot", default=None, metavar="FILE.png", help="measured against predicted torque"
-    )
-    parser.add_argument(
-        "--pace",
-        choices=("lockstep", "realtime"),
-        default=None,
-        help="SYNC pacing (default: control.pace of the configuration)",
-    )
-    parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    parser.add_argument(
-        "--seed", type=at.int_in(0, example="0"), default=0, help="seed of the embedded simulator"
-    )
-    parser.add_argument(
-        "--twin",
-        action="store_true",
-        help="run the simulator inside this process (as seeker trial --twin)",
-    )
-    add_sim_model_arguments(parser)
-    add_bus_arguments(parser)
+from control.loop import Pacing
+from drivers.errors import ConfigError
+from tools.cli.busopts import config_from_args, trial_bus
+from tools.cli.trial import operator_prompt
+from tools.trial.identify import IdentifyRequest, run_identification, text_report
 
 
 def default_model_out(config_path: str | None) -> str:
     """<config>.identified.toml beside the configuration, else identified.toml here."""
-    from pathlib import Path
-
     if not config_path:
         return "identified.toml"
     p = Path(config_path)
@@ -86,14 +35,6 @@ def default_model_out(config_path: str | None) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    import sys
-
-    from control.loop import Pacing
-    from drivers.errors import ConfigError
-    from tools.cli.busopts import config_from_args, trial_bus
-    from tools.cli.trial import operator_prompt
-    from tools.trial.identify import IdentifyRequest, run_identification, text_report
-
     cfg = config_from_args(args)
     bus = trial_bus(args, cfg)
     sim_model = (args.sim_mass_scale, args.sim_friction_scale)

@@ -24,9 +24,12 @@ import time
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
+from control.trial import path_from_config
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from tools.foxglove import schemas as fx
+from tools.foxglove.arm_frames import ArmFrames
+from tools.foxglove.scene import frame_transforms, scene_update, stamp
 
 if TYPE_CHECKING:
     import foxglove
@@ -162,9 +165,6 @@ class SimLiveView:
         address: str,
         rate_hz: float = 50.0,
     ) -> None:
-        from control.trial import path_from_config
-        from tools.foxglove.arm_frames import ArmFrames
-
         self._sim = simulator
         self._bus_server = server
         self._cfg = cfg
@@ -193,8 +193,6 @@ class SimLiveView:
 
     def sample(self) -> None:
         """Publish one snapshot (scene when the coin moved, transforms, joints, state)."""
-        from tools.foxglove.scene import frame_transforms, scene_update, stamp
-
         sim = self._sim
         st = sim.true_state()
         coin = sim.coin()
@@ -244,37 +242,12 @@ class SimLiveView:
         self.server.stop()
 
 
-# --------------------------------------------------------------------------- the process's view
-
-_active: LiveServer | None = None
-
-
-def active() -> LiveServer | None:
-    """The live view of this process, if one is serving (tools.trial.runner feeds it)."""
-    return _active
-
-
 @contextlib.contextmanager
 def serving(address: str) -> Iterator[LiveServer]:
-    """Serve the live view at address while the block runs: every trial run in this process
-    meanwhile (``seeker trial --live``) publishes on it."""
-    global _active
+    """Serve the live view at address while the block runs (``seeker trial --live`` hands it
+    to the trial it runs)."""
     server = LiveServer(address)
-    _active = server
     try:
         yield server
     finally:
-        _active = None
         server.stop()
-
-
-def campaign_trial(address: str, spec: Any) -> dict[str, Any]:
-    """A campaign's run_fn with the live view: the worker process serves address (started at
-    its first trial, kept for the next ones) while it runs the trial as usual."""
-    global _active
-    if _active is None:
-        _active = LiveServer(address)
-    from tools.campaign.run import run_real_trial
-
-    _active.new_session()
-    return run_real_trial(spec)

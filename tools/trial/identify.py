@@ -41,9 +41,11 @@ from control.telemetry import CycleRecord, NullSink
 from control.trial import loop_for, run_loop
 from drivers.bus import BusSpec
 from drivers.cia301 import connect_network, release_network
-from drivers.config import SeekerConfig, load_config, validate
+from drivers.config import SeekerConfig
 from drivers.errors import ConfigError, TrialError
 from drivers.robot import Robot, load_robot
+from drivers.validation import load_config, validate
+from sim.sim_control import SimControlClient
 from tools.trial.runner import Prompt, TrialRequest, open_recording, open_trial_bus
 
 
@@ -214,8 +216,6 @@ def run_identification(
         stack.callback(release_network, network)
         before_enable = None
         if cfg.sim_control.node_id:
-            from sim.sim_control import SimControlClient
-
             SimControlClient(network, cfg.sim_control.node_id).reset_arm(*plan.start_q_rad)
         elif prompt is not None:
             ask = prompt

@@ -33,6 +33,7 @@ import can
 import canopen
 
 from control.actuator import actuator_for
+from control.area_trial import prepare_area_trial
 from control.loop import LoopOutcome, Pacing
 from control.safety import StopReason, judge_final_error
 from control.telemetry import LogLevel, TelemetrySink
@@ -45,10 +46,14 @@ from control.trial import (
 )
 from drivers.bus import BusSpec, open_bus, socketcand_spec
 from drivers.cia301 import connect_network, release_network, resume_network
-from drivers.config import SeekerConfig, load_config, validate
+from drivers.config import SeekerConfig
 from drivers.errors import BusError, ConfigError, DeviceError
 from drivers.robot import Robot, load_robot
+from drivers.validation import load_config, validate
+from sim.sim_control import SimControlClient
 from sim.simulator import FrameLoss
+from tools.recording.recorder import Publisher, install_signal_finaliser, open_recorder
+from tools.trial.twin import open_twin
 
 #: how long the embedded simulator may take to print its ready line [s]
 SIM_START_TIMEOUT_S = 60.0
@@ -295,8 +300,6 @@ def _wait_ready(proc: subprocess.Popen[str], port: int, err_file: Any) -> None:
 def _stage_sim(cfg: SeekerConfig, network: canopen.Network, tp: TrialPlan) -> Any:
     """Place the coin and reset the arm through the simulation-control node; returns the
     client (for the final true state)."""
-    from sim.sim_control import SimControlClient
-
     client = SimControlClient(network, cfg.sim_control.node_id)
     client.place_coin(*tp.coin_xy_m)
     client.reset_arm(*tp.start_q_rad)
@@ -408,7 +411,6 @@ def _plan(cfg: SeekerConfig, robot: Robot, req: TrialRequest) -> tuple[TrialPlan
     """The trial's plan, and the request with the area trial's policy and coin_s_m filled in."""
     if req.coin_xy_m is None:
         return plan_line_trial(cfg, robot, req.policy, req.coin_s_m), req
-    from control.area_trial import prepare_area_trial
 
     tp = prepare_area_trial(cfg, robot, req.coin_xy_m)
     return tp, replace(req, coin_s_m=tp.coin_s_m, policy=tp.policy)
@@ -420,10 +422,12 @@ def run_trial(
     config_path: str | None = None,
     prompt: Prompt | None = None,
     sink: TelemetrySink | None = None,
+    live: Publisher | None = None,
 ) -> TrialResult:
     """Run one trial (see the module docstring). Raises TrialError/ConfigError for bad input
     before anything moves, BusError/DeviceError when the bus or a device fails bring-up.
-    ``sink``: an extra telemetry sink (tests, live views); with --out both receive it all.
+    ``sink``: an extra telemetry sink (tests); with --out both receive it all. ``live``: the
+    live view (``--live``) the recorder's writer thread also publishes every message to.
     A request with coin_xy_m runs the area (raster) trial with the coin at that point."""
     cfg = validate(req.config)
     sim_cfg, sim_config_path = cfg, config_path
@@ -451,7 +455,7 @@ def run_trial(
                 0,
                 "real hardware needs an operator prompt: run it from `seeker trial`",
             )
-        recorder, out = open_recording(stack, cfg, req, trial_meta(cfg, tp, req), sink)
+        recorder, out = open_recording(stack, cfg, req, trial_meta(cfg, tp, req), sink, live)
         actuator = actuator_for(req.dry_run)  # the one place a dry run is decided
         outcome = run_controller(
             cfg, robot, bus, tp, req.pace, out, actuator, network, before_enable
@@ -478,16 +482,13 @@ def open_recording(
     req: TrialRequest,
     meta: dict[str, Any],
     sink: TelemetrySink | None,
+    live: Publisher | None = None,
 ) -> tuple[Any, TelemetrySink | None]:
-    """The MCAP recorder of ``req.out_path`` (and the --live view), finalised by ``stack``
-    and on SIGINT/SIGTERM, and the sink the loop gets: the recorder, ``sink`` or both."""
-    from tools.foxglove.live import active as active_live_view
-
+    """The MCAP recorder of ``req.out_path`` (publishing to the ``live`` view too),
+    finalised by ``stack`` and on SIGINT/SIGTERM, and the sink the loop gets: the recorder,
+    ``sink`` or both."""
     recorder = None
-    live = active_live_view()  # seeker trial/campaign --live
     if req.out_path or live is not None:
-        from tools.recording.recorder import install_signal_finaliser, open_recorder
-
         recorder = open_recorder(
             req.out_path,
             cfg,
@@ -529,8 +530,6 @@ def open_trial_bus(
             "frame_loss", req.frame_loss, "only with the twin (for the wire: run_embedded)"
         )
     if req.bus is None and req.twin:
-        from tools.trial.twin import open_twin
-
         if req.sim_args:
             raise ConfigError(
                 "sim_args", req.sim_args, "only with the wire's simulator subprocess (not --twin)"
