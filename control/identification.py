@@ -585,25 +585,32 @@ SPIKE_FACTOR = 10.0
 
 
 def despike(q_rad: np.ndarray) -> tuple[np.ndarray, int]:
-    """Positions (N, 2) with isolated outliers replaced by linear interpolation: a sample the
-    control loop extrapolated because a drive's TPDO came late (``control.feedback``) is not
-    the encoder's, and differentiated twice it would be a large acceleration spike. Flagged:
-    samples (and their neighbours) whose second difference exceeds SPIKE_FACTOR times the
-    99th percentile of the second differences. Returns (positions, samples replaced)."""
+    """Positions (N, 2) with the samples that are not measurements replaced by linear
+    interpolation: when a drive's TPDO comes late the loop records its previous sample again
+    (``control.feedback``), and differentiated twice that would be an acceleration spike.
+    Flagged: a sample equal to its predecessor while the joint moves (more than one encoder
+    step per period on either side), and samples (with their neighbours) whose second
+    difference exceeds SPIKE_FACTOR times the 99th percentile of the second differences.
+    Returns (positions, samples replaced)."""
     q = np.array(q_rad, dtype=float)
     n = q.shape[0]
-    d2 = np.zeros_like(q)
-    d2[1:-1] = q[:-2] - 2.0 * q[1:-1] + q[2:]
     idx = np.arange(n)
     replaced = 0
     for j in range(q.shape[1]):
-        a = np.abs(d2[:, j])
-        thr = SPIKE_FACTOR * max(float(np.percentile(a[1:-1], 99.0)), 1e-12)
-        bad = a > thr
-        bad[1:] |= bad[:-1].copy()
-        bad[:-1] |= (a > thr)[1:]
+        x = q[:, j]
+        d2 = np.zeros(n)
+        d2[1:-1] = np.abs(x[:-2] - 2.0 * x[1:-1] + x[2:])
+        big = d2 > SPIKE_FACTOR * max(float(np.percentile(d2[1:-1], 99.0)), 1e-12)
+        bad = big.copy()
+        bad[1:] |= big[:-1]
+        bad[:-1] |= big[1:]
+        steps = np.abs(np.diff(x))
+        count = float(steps[steps > 0].min()) if np.any(steps > 0) else 0.0
+        stale = np.zeros(n, dtype=bool)
+        stale[1:-1] = (x[1:-1] == x[:-2]) & (np.abs(x[2:] - x[:-2]) > 2.0 * count)
+        bad |= stale
         if bad.any() and not bad.all():
-            q[bad, j] = np.interp(idx[bad], idx[~bad], q[~bad, j])
+            q[bad, j] = np.interp(idx[bad], idx[~bad], x[~bad])
             replaced += int(bad.sum())
     return q, replaced
 

@@ -282,3 +282,21 @@ def test_the_sample_sink_keeps_excitation_cycles_only_and_counts_overflow() -> N
     assert sink.count == 2 and sink.dropped == 1
     np.testing.assert_array_equal(sink.q_rad[:, 0], [0.1, 0.3])
     np.testing.assert_array_equal(sink.tau_cmd_nm[0], [1.5, -0.5])
+
+
+def test_despike_replaces_repeated_and_spiked_samples_and_keeps_measurements() -> None:
+    from control.identification import despike
+
+    step = 2 * math.pi / 2**20
+    t = np.arange(0.0, 2.0, 1e-3)
+    true = np.column_stack([0.8 * np.sin(2 * math.pi * 0.5 * t), 0.3 * np.cos(2 * math.pi * t)])
+    q = np.round(true / step) * step  # a 20-bit encoder
+    clean, n = despike(q)
+    assert n == 0 and np.array_equal(clean, q)  # measurements are left alone
+    bad = q.copy()
+    bad[700, 0] = bad[699, 0]  # a late TPDO: the previous sample recorded again
+    bad[1200, 1] += 4e-4  # a spike
+    fixed, n = despike(bad)
+    assert 2 <= n <= 10  # each with its neighbours
+    assert abs(fixed[700, 0] - true[700, 0]) < 5 * step
+    assert abs(fixed[1200, 1] - true[1200, 1]) < 5 * step
