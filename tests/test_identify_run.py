@@ -189,6 +189,7 @@ def test_over_the_wire_identifies_the_true_base_parameters_within_3_percent(
     robot = load_robot(CFG)
     base = base_parameters(robot.model, robot.coulomb_smoothing_rad_s)
     assert names == list(base.names)
+    print("residual", d["residual_rms_nm"], "rows", d["rows_fitted"], "of", d["samples"])
     values = np.array([b["value"] for b in d["base_parameters"]])
     stderr = np.array([b["stderr"] for b in d["base_parameters"]])
     _assert_within_3_percent(names, values, stderr, _true_base(base))

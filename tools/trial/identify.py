@@ -380,6 +380,10 @@ def write_overlay(
 # --------------------------------------------------------------------------- report
 
 
+#: a base parameter whose relative standard error exceeds this is flagged in the report
+POORLY_IDENTIFIED = 0.10
+
+
 def text_report(result: IdentifyResult) -> str:
     """The human-readable report of a run."""
     plan, o = result.plan, result.outcome
@@ -407,7 +411,8 @@ def text_report(result: IdentifyResult) -> str:
     ]
     for name, v, e in zip(plan.base.names, f.beta, f.stderr, strict=True):
         rel = abs(e / v) if v else math.inf
-        lines.append(f"  {v:12.6g} ± {e:8.2g} ({rel:6.2%})  {name}")
+        poor = "  (poorly identified)" if rel > POORLY_IDENTIFIED else ""
+        lines.append(f"  {v:12.6g} ± {e:8.2g} ({rel:6.2%})  {name}{poor}")
     if result.model_out:
         lines.append(f"model       {result.model_out} (seeker trial --config {result.model_out})")
     return "\n".join(lines)
