@@ -23,7 +23,7 @@ import canopen
 import numpy as np
 
 from control.actuator import Actuator, TorqueActuator
-from control.bringup import BringUp
+from control.bringup import REST_WAIT_S, BringUp
 from control.computed_torque import ComputedTorque, EnvelopeReport, torque_envelope
 from control.loop import ControlLoop, LoopOutcome, Pacing
 from control.plans import (
@@ -40,6 +40,7 @@ from control.safety import SafetyLimits, SafetyMonitor
 from control.telemetry import LogLevel, NullSink, TelemetrySink
 from drivers.config import SeekerConfig
 from drivers.errors import TrialError
+from drivers.foreign import ForeignMasterError, GuardedBus, guard_bus
 from drivers.robot import Robot
 from planner.cost import total_time_s
 from planner.errors import PlanningError
@@ -318,32 +319,45 @@ def run_controller(
     """
     out_sink: TelemetrySink = sink if sink is not None else NullSink()
     act = actuator if actuator is not None else TorqueActuator()  # None: the real drives
-    loop = build_loop(cfg, robot, bus, tp, pacing, out_sink, act)
-    return run_loop(cfg, bus, loop, network, before_enable)
+    guarded = guard_bus(bus, cfg)  # one own-frame guard for bring-up and the loop
+    loop = build_loop(cfg, robot, guarded, tp, pacing, out_sink, act)
+    return run_loop(cfg, guarded, loop, pacing, network, before_enable)
 
 
 def run_loop(
     cfg: SeekerConfig,
-    bus: can.BusABC,
+    guarded: GuardedBus,
     loop: ControlLoop,
+    pacing: Pacing,
     network: canopen.Network | None = None,
     before_enable: Callable[[], None] | None = None,
 ) -> LoopOutcome:
-    """Bring-up, ``loop`` (a trial's or any other reference's), shutdown on every exit
-    path; Ctrl-C/SIGTERM stop the loop in a controlled way (see :func:`run_controller`)."""
-    out_sink, act = loop.sink, loop.actuator
-    bring = BringUp(cfg, bus, out_sink, network)
+    """Bring-up, ``loop`` (built on ``guarded``: a trial's or any other reference's),
+    shutdown on every exit path; Ctrl-C/SIGTERM stop the loop in a controlled way (see
+    :func:`run_controller`)."""
+    out_sink = loop.sink
+    act = loop.actuator
+    rest_wait_s = REST_WAIT_S
+    if pacing is Pacing.LOCKSTEP:
+        rest_wait_s = max(rest_wait_s, cfg.control.lockstep_timeout_ms / 1000.0)
+    bring = BringUp(cfg, guarded, out_sink, network, rest_wait_s)
+    stand_down = False
     # interruptible also over bring-up and shutdown: a signal never cuts them short; the
     # realtime set-up (GC, memory locking) before the drives are enabled
     with loop.interruptible(), loop.realtime():
         try:
             bring.start(enable=act.enables_drives, before_enable=before_enable)
+            guarded.check()  # another master appeared during bring-up (armed bus)
             loop.sensor_on = bring.sensor_on_at_start
             if loop.stop_requested:
                 raise KeyboardInterrupt
             outcome = loop.run()
+        except ForeignMasterError:
+            stand_down = True  # the bus is another master's: send nothing more
+            raise
         finally:
-            bring.shutdown(quick_stop=True)
+            if not stand_down:
+                bring.shutdown(quick_stop=True)
     end_ns = outcome.cycles * cfg.control.period_ns
     out_sink.event(end_ns, LogLevel.INFO, "drives disabled, NMT pre-operational")
     return outcome

@@ -242,7 +242,7 @@ def test_narrow_joint_limits_are_refused_in_one_line_before_any_bus_opens(
     def no_bus(*args: object, **kwargs: object) -> None:
         raise AssertionError("a bus was opened")
 
-    monkeypatch.setattr(identify, "open_trial_bus", no_bus)
+    monkeypatch.setattr(identify, "connect_trial_bus", no_bus)
     q0 = load_robot(CFG).ik(*CFG.path.start_m, CFG.arm.elbow_sign)
     narrow = tmp_path / "narrow.toml"
     narrow.write_text(

@@ -40,13 +40,12 @@ from control.safety import StopReason
 from control.telemetry import CycleRecord, NullSink
 from control.trial import loop_for, run_loop
 from drivers.bus import BusSpec
-from drivers.cia301 import connect_network, release_network
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError, TrialError
 from drivers.robot import Robot, load_robot
 from drivers.validation import load_config, validate
 from sim.sim_control import SimControlClient
-from tools.trial.runner import Prompt, TrialRequest, open_recording, open_trial_bus
+from tools.trial.runner import Prompt, TrialRequest, connect_trial_bus, open_recording
 
 
 @dataclass(frozen=True)
@@ -79,6 +78,7 @@ class IdentifyRequest:
             twin=self.twin,
             sim_model=self.sim_model,
             sim_config_path=self.sim_config_path,
+            tool="identify",
         )
 
 
@@ -211,9 +211,7 @@ def run_identification(
     period_s = cfg.control.period_ns / 1e9
     samples = SampleSink(int(plan.duration_s / period_s) + 16)
     with contextlib.ExitStack() as stack:
-        bus = open_trial_bus(stack, session, sim_cfg, sim_config_path)
-        network = connect_network(bus)
-        stack.callback(release_network, network)
+        bus, network = connect_trial_bus(stack, cfg, session, sim_cfg, sim_config_path)
         before_enable = None
         if cfg.sim_control.node_id:
             SimControlClient(network, cfg.sim_control.node_id).reset_arm(*plan.start_q_rad)
@@ -234,7 +232,7 @@ def run_identification(
         loop = loop_for(
             cfg, robot, bus, plan.reference, plan.motion_box_m, req.pace, out, actuator_for(False)
         )
-        outcome = run_loop(cfg, bus, loop, network, before_enable)
+        outcome = run_loop(cfg, bus, loop, req.pace, network, before_enable)
         result = _fit(cfg, robot, plan, outcome, samples, req, config_path)
         if recorder is not None:
             recorder.summary(outcome.cycles * cfg.control.period_ns, result.to_json_dict())

@@ -48,6 +48,7 @@ from drivers.bus import BusSpec, open_bus, socketcand_spec
 from drivers.cia301 import connect_network, release_network, resume_network
 from drivers.config import SeekerConfig
 from drivers.errors import BusError, ConfigError, DeviceError
+from drivers.foreign import GuardedBus, guard_bus, listen_for_master
 from drivers.robot import Robot, load_robot
 from drivers.validation import load_config, validate
 from sim.sim_control import SimControlClient
@@ -98,6 +99,8 @@ class TrialRequest:
     frame_loss: FrameLoss | None = None
     #: the embedded simulator's (wire or twin) model error: (mass scale, friction scale)
     sim_model: tuple[float, float] = (1.0, 1.0)
+    #: the seeker command running it (its one-line messages name it)
+    tool: str = "trial"
 
     def model_args(self) -> tuple[str, ...]:
         """``seeker sim``'s options for :attr:`sim_model` (none when nominal)."""
@@ -436,9 +439,7 @@ def run_trial(
     robot = load_robot(cfg)
     tp, req = _plan(cfg, robot, req)
     with contextlib.ExitStack() as stack:
-        bus = open_trial_bus(stack, req, sim_cfg, sim_config_path)
-        network = connect_network(bus)  # the notifier's cycle by the kind of bus
-        stack.callback(release_network, network)
+        bus, network = connect_trial_bus(stack, cfg, req, sim_cfg, sim_config_path)
         client = None
         before_enable = None
         if cfg.sim_control.node_id:
@@ -505,6 +506,24 @@ def open_recording(
     if recorder is not None:
         out = recorder if sink is None else TeeSink(recorder, sink)
     return recorder, out
+
+
+def connect_trial_bus(
+    stack: contextlib.ExitStack,
+    cfg: SeekerConfig,
+    req: TrialRequest,
+    sim_cfg: SeekerConfig,
+    sim_config_path: str | None,
+) -> tuple[GuardedBus, canopen.Network]:
+    """The trial's bus behind the master's own-frame guard (drivers.foreign) and its canopen
+    network, once nobody else is mastering it: on a bus it joins, the trial first listens
+    ``bus.listen_first_ms`` and refuses (ForeignMasterError, nothing sent) when another
+    master is active; its own simulator (twin, subprocess on a private port) has none."""
+    bus = guard_bus(open_trial_bus(stack, req, sim_cfg, sim_config_path), cfg)
+    network = connect_network(bus)  # the notifier's cycle by the kind of bus
+    stack.callback(release_network, network)
+    listen_for_master(bus, cfg.bus.listen_first_ms if req.bus else 0, f"seeker {req.tool}")
+    return bus, network
 
 
 def may_handle_signals() -> bool:
