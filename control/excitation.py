@@ -29,7 +29,7 @@ from control.identification import (
     design_excitation,
 )
 from control.joint_reference import JointReference, task_space_table
-from control.plans import path_from_config
+from control.path_setup import path_from_config
 from control.trial import torque_limits_nm
 from drivers.config import SeekerConfig
 from drivers.errors import TrialError

@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from control.loop import Pacing
+from control.plans import CoinOnPath
 from drivers.bus import BusSpec, open_bus
 from drivers.config import SeekerConfig
 from drivers.robot import load_robot
@@ -133,7 +134,15 @@ def test_twin_run_is_recorded_plotted_and_written_as_a_valid_overlay(
 
 def _trial(cfg: SeekerConfig) -> dict[str, object]:
     r = run_trial(
-        TrialRequest("optimal", 0.3, Pacing.LOCKSTEP, cfg, seed=1, twin=True, sim_model=MODEL_ERROR)
+        TrialRequest(
+            "optimal",
+            CoinOnPath(0.3),
+            Pacing.LOCKSTEP,
+            cfg,
+            seed=1,
+            twin=True,
+            sim_model=MODEL_ERROR,
+        )
     )
     return r.to_json_dict()
 

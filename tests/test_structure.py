@@ -62,11 +62,9 @@ def test_no_function_is_longer_than_about_80_lines(package: str) -> None:
 
 # --- the import graph (issue 22): no circles, imports inside functions included ---------------
 
-#: modules whose circles another change removes, each set commented with that change
-KNOWN_CIRCLES: tuple[frozenset[str], ...] = (
-    # removed by the one-plan-path change (issue 22 part B): LinePlan and AreaPlan
-    frozenset({"control.area_trial", "control.plans", "control.trial"}),
-)
+#: modules whose circles another change removes, each set commented with that change (none
+#: left: the one-plan-path change of issue 22 removed control.area_trial/plans/trial)
+KNOWN_CIRCLES: tuple[frozenset[str], ...] = ()
 
 
 def _module_name(path: Path) -> str:

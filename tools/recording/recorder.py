@@ -38,8 +38,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, Protocol, Self
 
+from control.path_setup import path_from_config
 from control.telemetry import CycleRecord, LogLevel
-from control.trial import path_from_config
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from planner.paths import Path as PlanPath

@@ -36,6 +36,7 @@ from control.identification import (
     standard_parameters,
 )
 from control.loop import LoopOutcome, Pacing
+from control.plans import CoinOnPath
 from control.safety import StopReason
 from control.telemetry import CycleRecord, NullSink
 from control.trial import loop_for, run_loop
@@ -69,7 +70,7 @@ class IdentifyRequest:
         """The trial request whose bus, simulator and recording this run shares."""
         return TrialRequest(
             policy=EXCITATION_LABEL,
-            coin_s_m=0.0,
+            coin=CoinOnPath(0.0),  # no coin: the session only opens the bus and records
             pace=self.pace,
             config=self.config,
             bus=self.bus,
