@@ -9,7 +9,8 @@ checked at every control period, and refused when even the best excitation insid
 limits identifies the model poorly (condition number above ``identify.max_condition``).
 It returns the :class:`~control.joint_reference.JointReference` the existing control loop
 tracks (:func:`control.trial.loop_for`) and the box its tool motion covers (the workspace
-limit). The numerics are :mod:`control.identification`.
+limit). The numerics are :mod:`control.identification` and
+:mod:`control.excitation_design`.
 """
 
 from __future__ import annotations
@@ -19,15 +20,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control.identification import (
-    BaseParameters,
+from control.excitation_design import (
     ExcitationCheck,
     ExcitationDesign,
     ExcitationLimits,
-    base_parameters,
     check_excitation,
     design_excitation,
 )
+from control.identification import BaseParameters, base_parameters
 from control.joint_reference import JointReference, task_space_table
 from control.path_setup import path_from_config
 from control.trial import torque_limits_nm

@@ -13,9 +13,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from control.excitation_design import FourierExcitation
 from control.identification import (
     N_STANDARD,
-    FourierExcitation,
     base_parameters,
     fit_samples,
     physical_model,

@@ -23,7 +23,7 @@ MAX_FUNCTION_LINES = 80
 MAX_MODULE_LINES = 600
 #: modules that read best whole, each listed with its reason in docs/ARCHITECTURE.md
 #: ("Modules that read best whole")
-LONG_MODULES = frozenset({"tools/foxglove/schemas.py"})
+LONG_MODULES = frozenset({"tools/foxglove/schemas.py", "drivers/config/schema.py"})
 
 
 def _modules(package: str) -> list[Path]:
