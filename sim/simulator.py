@@ -142,8 +142,13 @@ class Simulator:
         bus_faults: BusFaultsFn | None = None,
         wall_clock_ns: Callable[[], int] = time.monotonic_ns,
         frame_loss: FrameLoss | None = None,
+        comm_watchdog: bool = True,
     ) -> None:
         self.cfg = validate(cfg)
+        #: the drives' communication-loss watchdog on the wall clock (False: the in-process
+        #: twin, where the controller steps the simulator in its own thread, so a host that
+        #: stalls the controller stalls the bus with it and the silence is not a lost bus)
+        self.comm_watchdog = comm_watchdog
         self.seed = seed
         self.period_ns = cfg.control.period_ns
         self._period_s = self.period_ns * 1e-9
@@ -361,14 +366,16 @@ class Simulator:
         """Wall-clock housekeeping: heartbeats and drive cycles while no SYNC flows (while
         SYNCs flow both go with the bus clock, in :meth:`_on_sync`, so that a lockstep
         trial's automatic drive transitions, e.g. the end of a quick stop, fall on the same
-        SYNC every run), and the communication-loss watchdog always."""
+        SYNC every run), and the communication-loss watchdog always (unless ``comm_watchdog``
+        is off: the in-process twin)."""
         with self._lock:
             wall = self._wall()
             flowing = wall - self._last_sync_wall_ns < SYNC_FLOW_NS
             for d in self.drives:
                 if not flowing or d.state is DriveState.FAULT_REACTION_ACTIVE:
                     d.tick()  # a fault reaction (e.g. the watchdog's) ends on the wall clock
-                d.check_comm(wall)
+                if self.comm_watchdog:
+                    d.check_comm(wall)
             if flowing:
                 return
             t = self.time_ns

@@ -14,6 +14,7 @@ from drivers.cia402 import SW_FAULT, SW_INTERNAL_LIMIT, DriveState, state_from_s
 from drivers.config import SeekerConfig
 from drivers.emcy import decode_emcy
 from drivers.units import counts_from_joint_rad
+from tools.trial.twin import build_twin
 
 CFG = SeekerConfig()
 
@@ -223,6 +224,31 @@ def test_communication_loss_on_the_wall_clock_trips_with_emcy_8130() -> None:
     m.sim.tick()
     assert [d.state for d in m.sim.drives] == [DriveState.FAULT, DriveState.FAULT]
     assert decode_emcy(m.sent(0x81, mark)[0]).error_code == 0x8130
+
+
+def test_a_host_stall_is_no_communication_loss_in_the_twin() -> None:
+    """The in-process twin steps the simulator in the controller's own thread: a stalled
+    host stalls the bus with it, so its drives keep no wall-clock watchdog (the wire's
+    simulator, a process of its own, does: the test above)."""
+    m = Master(comm_watchdog=False)
+    m.enable(1, 2)
+    m.sync(5)
+    mark = m.mark()
+    m.clock.now_ns += 3 * CFG.drives[0].comm_timeout_ms * 1_000_000
+    m.sim.tick()
+    m.sim.tick()
+    assert [d.state for d in m.sim.drives] == [DriveState.OPERATION_ENABLED] * 2
+    assert m.sent(0x81, mark) == [] and m.sent(0x82, mark) == []
+    m.sync(3)  # and the next SYNC goes on as if the host had never stopped
+    assert [d.state for d in m.sim.drives] == [DriveState.OPERATION_ENABLED] * 2
+
+
+def test_the_twin_builds_its_simulator_without_the_wall_clock_watchdog() -> None:
+    twin = build_twin(CFG)
+    try:
+        assert twin.simulator.comm_watchdog is False
+    finally:
+        twin.close()
 
 
 def test_wrong_length_rpdo_is_answered_with_emcy_8210_without_fault() -> None:

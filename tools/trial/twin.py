@@ -18,8 +18,12 @@ control traffic stays below saturation) and costs a fifth of the twin's cycle;
 ``arbitration=True`` puts it in (a twin paced in real time with extra traffic).
 
 A housekeeping thread runs the simulator's wall-clock :meth:`~sim.simulator.Simulator.tick`
-every ``sim.simulator.TICK_S`` (heartbeats while idle, the drives' communication-loss
-watchdog), as the wire's simulator does, and dispatches what it sent.
+every ``sim.simulator.TICK_S`` (heartbeats while idle), as the wire's simulator does, and
+dispatches what it sent. The drives' communication-loss watchdog (EMCY 0x8130 after
+``comm_timeout_ms`` of wall clock without a SYNC or RPDO) is off in the twin: the
+controller steps the simulator in its own thread, so a host that stalls the controller
+stalls the bus with it, and a lockstep trial must not fault because the machine was busy.
+The wire's simulator, a process of its own, keeps it (tests/test_faults_matrix.py).
 
 ``control/`` never imports ``sim/``: this module (the tools layer) composes them.
 """
@@ -151,6 +155,7 @@ def build_twin(
         friction_scale=friction_scale,
         bus_faults=server.set_faults,
         frame_loss=frame_loss,
+        comm_watchdog=False,
     )
     pump = _Pump(server)
     sim_port = server.attach_local("simulator")
