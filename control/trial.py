@@ -32,12 +32,12 @@ from control.bringup import REST_WAIT_S, BringUp
 from control.computed_torque import ComputedTorque, EnvelopeReport, torque_envelope
 from control.loop import ControlLoop, LoopOutcome, Pacing
 from control.plans import Coin, SearchPlan, plan_search
-from control.reference import ReferenceStreamer
+from control.reference import LoopReference, ReferenceStreamer
 from control.safety import SafetyLimits, SafetyMonitor, StopReason
 from control.telemetry import LogLevel, NullSink, TelemetrySink
 from drivers.config import SeekerConfig
 from drivers.errors import TrialError
-from drivers.foreign import ForeignMasterError, guard_bus
+from drivers.foreign import ForeignMasterError, GuardedBus, guard_bus
 from drivers.link import bus_failures
 from drivers.robot import Robot
 from planner.localize import CoinLocator
@@ -50,8 +50,10 @@ __all__ = [
     "TrialPlan",
     "build_loop",
     "forget_plans",
+    "loop_for",
     "plan_trial",
     "run_controller",
+    "run_loop",
     "torque_limits_nm",
 ]
 
@@ -249,6 +251,21 @@ def build_loop(
         straight=StraightStreamer(tp.straight, period_s) if tp.straight is not None else None,
         locator=tp.locator,
     )
+    return loop_for(cfg, robot, bus, reference, tp.workspace_box_m(), pacing, sink, actuator)
+
+
+def loop_for(
+    cfg: SeekerConfig,
+    robot: Robot,
+    bus: can.BusABC,
+    reference: LoopReference,
+    motion_box_m: tuple[float, float, float, float],
+    pacing: Pacing,
+    sink: TelemetrySink,
+    actuator: Actuator,
+) -> ControlLoop:
+    """The control loop tracking ``reference`` with the configured computed torque and the
+    safety monitor around ``motion_box_m`` (the workspace limit is it plus the margin)."""
     ct = ComputedTorque(
         robot.model,
         robot.tool_frame_id,
@@ -257,7 +274,7 @@ def build_loop(
         torque_limits_nm(cfg),
         robot.coulomb_smoothing_rad_s,
     )
-    safety = SafetyMonitor(SafetyLimits.from_config(cfg, tp.workspace_box_m()))
+    safety = SafetyMonitor(SafetyLimits.from_config(cfg, motion_box_m))
     return ControlLoop(cfg, robot, bus, reference, ct, safety, sink, pacing, actuator)
 
 
@@ -284,6 +301,22 @@ def run_controller(
     act = actuator if actuator is not None else TorqueActuator()  # None: the real drives
     guarded = guard_bus(bus, cfg)  # one own-frame guard for bring-up and the loop
     loop = build_loop(cfg, robot, guarded, tp, pacing, out_sink, act)
+    return run_loop(cfg, guarded, loop, pacing, network, before_enable)
+
+
+def run_loop(
+    cfg: SeekerConfig,
+    guarded: GuardedBus,
+    loop: ControlLoop,
+    pacing: Pacing,
+    network: canopen.Network | None = None,
+    before_enable: Callable[[], None] | None = None,
+) -> LoopOutcome:
+    """Bring-up, ``loop`` (built on ``guarded``: a trial's or any other reference's),
+    shutdown on every exit path; Ctrl-C/SIGTERM stop the loop in a controlled way (see
+    :func:`run_controller`)."""
+    out_sink = loop.sink
+    act = loop.actuator
     rest_wait_s = REST_WAIT_S
     if pacing is Pacing.LOCKSTEP:
         rest_wait_s = max(rest_wait_s, cfg.control.lockstep_timeout_ms / 1000.0)
@@ -293,7 +326,7 @@ def run_controller(
     # realtime set-up (GC, memory locking) before the drives are enabled
     with loop.stop.interruptible(), loop.realtime():
         try:
-            with bus_failures(bus, "bring-up"):
+            with bus_failures(guarded, "bring-up"):
                 bring.start(enable=act.enables_drives, before_enable=before_enable)
             guarded.check()  # another master appeared during bring-up (armed bus)
             loop.sensor_on = bring.sensor_on_at_start

@@ -123,6 +123,12 @@ def _load_od(path: str, node_id: int) -> Any:
     return _cached((path, node_id), lambda: load_od(path, node_id))
 
 
+
+def true_robot(cfg: SeekerConfig, mass_scale: float, friction_scale: float) -> Robot:
+    """The simulated arm: the URDF's (a configuration's identified ``[model]`` is the
+    controller's estimate, not the truth), perturbed by the known model error."""
+    return load_robot(cfg, mass_scale=mass_scale, friction_scale=friction_scale, identified=False)
+
 class Simulator:
     """The simulated arm and its CANopen nodes (see the module docstring)."""
 
@@ -136,8 +142,13 @@ class Simulator:
         bus_faults: BusFaultsFn | None = None,
         wall_clock_ns: Callable[[], int] = time.monotonic_ns,
         frame_loss: FrameLoss | None = None,
+        comm_watchdog: bool = True,
     ) -> None:
         self.cfg = validate(cfg)
+        #: the drives' communication-loss watchdog on the wall clock (False: the in-process
+        #: twin, where the controller steps the simulator in its own thread, so a host that
+        #: stalls the controller stalls the bus with it and the silence is not a lost bus)
+        self.comm_watchdog = comm_watchdog
         self.seed = seed
         self.period_ns = cfg.control.period_ns
         self._period_s = self.period_ns * 1e-9
@@ -151,7 +162,7 @@ class Simulator:
         self._init_lockstep_state(frame_loss)
         self.mass_scale = mass_scale
         self.friction_scale = friction_scale
-        self.robot: Robot = load_robot(cfg, mass_scale=mass_scale, friction_scale=friction_scale)
+        self.robot: Robot = true_robot(cfg, mass_scale, friction_scale)
         self.arm = ArmSim(
             self.robot,
             substeps=cfg.sim_control.physics_substeps,
@@ -355,14 +366,16 @@ class Simulator:
         """Wall-clock housekeeping: heartbeats and drive cycles while no SYNC flows (while
         SYNCs flow both go with the bus clock, in :meth:`_on_sync`, so that a lockstep
         trial's automatic drive transitions, e.g. the end of a quick stop, fall on the same
-        SYNC every run), and the communication-loss watchdog always."""
+        SYNC every run), and the communication-loss watchdog always (unless ``comm_watchdog``
+        is off: the in-process twin)."""
         with self._lock:
             wall = self._wall()
             flowing = wall - self._last_sync_wall_ns < SYNC_FLOW_NS
             for d in self.drives:
                 if not flowing or d.state is DriveState.FAULT_REACTION_ACTIVE:
                     d.tick()  # a fault reaction (e.g. the watchdog's) ends on the wall clock
-                d.check_comm(wall)
+                if self.comm_watchdog:
+                    d.check_comm(wall)
             if flowing:
                 return
             t = self.time_ns
@@ -504,7 +517,7 @@ class Simulator:
 
     def set_model(self, mass_scale: float, friction_scale: float) -> None:
         with self._lock:
-            self.robot = load_robot(self.cfg, mass_scale=mass_scale, friction_scale=friction_scale)
+            self.robot = true_robot(self.cfg, mass_scale, friction_scale)
             self.mass_scale, self.friction_scale = mass_scale, friction_scale
             self.arm.set_robot(self.robot)
             self.sensor.robot = self.robot

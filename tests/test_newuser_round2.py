@@ -152,6 +152,8 @@ def test_report_refuses_a_remote_url_in_one_line() -> None:
         (["plan", "--path", "raster", "--plot", "{missing}/p.png"], "--plot"),
         (["campaign", "--targets", "1", "--out", "{file}/c"], "--out"),
         (["campaign", "--targets", "1", "--out", "{file}"], "--out"),
+        (["identify", "--out", "{missing}/x.mcap"], "--out"),
+        (["identify", "--model-out", "{dir}"], "--model-out"),
         (["bench", "--out", "{dir}"], "--out"),
         (["bench", "--out", "{missing}/B.md"], "--out"),
     ],

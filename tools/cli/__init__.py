@@ -22,7 +22,7 @@ from types import ModuleType
 
 from drivers.errors import SeekerError
 from planner.errors import PlanningError
-from tools.cli.args import bench, bus, campaign, dump, plan, probe, report, sim, trial
+from tools.cli.args import bench, bus, campaign, dump, identify, plan, probe, report, sim, trial
 from tools.cli.argtypes import allow_negative_values
 
 #: subcommand -> its argument module; the order is the order of ``seeker --help``
@@ -32,6 +32,7 @@ COMMANDS: dict[str, ModuleType] = {
     "bus": bus,
     "dump": dump,
     "probe": probe,
+    "identify": identify,
     "trial": trial,
     "campaign": campaign,
     "report": report,

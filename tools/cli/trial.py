@@ -126,9 +126,13 @@ def _run(args: argparse.Namespace, live: Publisher | None = None) -> int:
     if args.sim_config is not None and kind != "line":
         raise ConfigError("--sim-config", args.sim_config, "only for a trial on the line path")
     bus = trial_bus(args, cfg)
-    if args.twin and bus is not None:
+    if (args.twin or (args.sim_mass_scale, args.sim_friction_scale) != (1.0, 1.0)) and (
+        bus is not None
+    ):
         raise ConfigError(
-            "--twin", True, "the embedded simulator only: drop the bus options (-i/--port ...)"
+            "--twin/--sim-*-scale",
+            True,
+            "the embedded simulator only: drop the bus options (-i/--port ...)",
         )
     if args.coin_xy is not None and args.coin_seed is not None:
         raise ConfigError("--coin-seed", args.coin_seed, "not with --coin-xy (it draws the coin)")
@@ -154,6 +158,7 @@ def _run(args: argparse.Namespace, live: Publisher | None = None) -> int:
         seed=args.seed,
         sim_config_path=args.sim_config,
         twin=args.twin,
+        sim_model=(args.sim_mass_scale, args.sim_friction_scale),
     )
     result = run_trial(req, config_path=args.config, prompt=operator_prompt, live=live)
     assert result.plan is not None
