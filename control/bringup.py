@@ -75,6 +75,8 @@ SHUTDOWN_SYNCS = 1500
 REST_SPEED_RAD_S = 0.01
 #: how long one shutdown SYNC waits for the drives' motion TPDOs [s]
 REST_WAIT_S = 0.02
+#: at most this many frames read per shutdown SYNC (a flood of other traffic cannot hold it)
+REST_MAX_FRAMES = 256
 #: wait after an NMT command for the node to act on it [s]
 NMT_SETTLE_S = 0.02
 
@@ -345,7 +347,11 @@ class BringUp:
             self._sync()
             speeds = [float("inf"), float("inf")]
             end = time.monotonic() + REST_WAIT_S
-            while time.monotonic() < end and float("inf") in speeds:
+            # past the wait, what has already arrived still counts (recv(0)): how many SYNCs
+            # the stop takes must not depend on whether this thread had the CPU (issue 23)
+            for _ in range(REST_MAX_FRAMES):
+                if float("inf") not in speeds:
+                    break
                 msg = self.bus.recv(max(end - time.monotonic(), 0.0))
                 if msg is None:
                     break

@@ -265,6 +265,7 @@ class Feedback:
         quiet_end = time.monotonic() + self._lockstep_timeout_s  # absolute: other frames
         partial_end = 0.0  # (heartbeats, EMCY) must not extend the wait
         lo, hi = self._first, 1 - self._first
+        late = 0  # frames taken in after the lockstep wait ran out
         while n_rx[0] < target or n_rx[1] < target:
             if lockstep:
                 if n_rx[0] >= target or n_rx[1] >= target:
@@ -275,7 +276,16 @@ class Feedback:
                     end = quiet_end
                 timeout = end - time.monotonic()
                 if timeout <= 0.0:
-                    break
+                    # Time is up, but a frame that has already arrived is not lost: take in
+                    # what is waiting (recv(0)) before giving up. Otherwise a thread that lost
+                    # the CPU or the GIL for the partial timeout (another trial in the same
+                    # process, a loaded host) would extrapolate a drive whose answer sat in
+                    # the queue, and a lockstep trial would depend on the wall clock
+                    # (issue 23: two twin trials in two threads gave different results).
+                    late += 1
+                    if late > MAX_DRAIN:
+                        break
+                    timeout = 0.0
             else:
                 left = deadline_ns - time.monotonic_ns()
                 if left <= 0:

@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import signal
-import time
-from types import FrameType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from sim.bus_stats import BusStats
 
 from tools import argtypes as at
+from tools.stop_signal import StopSignal
 
 HELP = "serve a simulated CAN bus (socketcand protocol) and print bus-load statistics"
 
@@ -74,10 +72,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, metavar="FILE", help="seeker TOML configuration")
 
 
-def _interrupt(signum: int, frame: FrameType | None) -> None:
-    raise KeyboardInterrupt
-
-
 def _check_options(args: argparse.Namespace) -> None:
     """ConfigError naming the first bad statistics or fault option."""
     from drivers.errors import ConfigError
@@ -95,11 +89,9 @@ def _check_options(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.budget import budget_from_config
     from drivers.config import load_config
     from drivers.errors import ConfigError
     from sim.arbitration import ArbitrationSettings
-    from sim.bus_server import BusServer
 
     cfg = load_config(args.config)
     host = cfg.bus.host if args.host is None else args.host
@@ -114,9 +106,24 @@ def run(args: argparse.Namespace) -> int:
     arbitration = (
         None if args.no_arbitration else ArbitrationSettings.from_config(cfg, args.max_pending)
     )
-    signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops it as cleanly as Ctrl-C
-    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # started in the background
-        signal.signal(signal.SIGINT, _interrupt)
+    # `kill` stops it as cleanly as Ctrl-C; the handlers only set a flag (issue 23)
+    with StopSignal() as stop:
+        return _serve(args, cfg, host, port, channel, bitrate, arbitration, stop)
+
+
+def _serve(
+    args: argparse.Namespace,
+    cfg: Any,
+    host: str,
+    port: int,
+    channel: str,
+    bitrate: int,
+    arbitration: Any,
+    stop: StopSignal,
+) -> int:
+    from drivers.budget import budget_from_config
+    from sim.bus_server import BusServer
+
     server = BusServer(
         host=host,
         port=port,
@@ -145,13 +152,11 @@ def run(args: argparse.Namespace) -> int:
             )
         print(budget_from_config(cfg).table(), flush=True)
         server.stats()
-        try:
-            while server.running:
-                time.sleep(args.stats_interval if args.stats_interval > 0 else 0.5)
-                if args.stats_interval > 0:
-                    _print_stats(server.stats())
-        except KeyboardInterrupt:
-            pass
+        while server.running:
+            if stop.wait(args.stats_interval if args.stats_interval > 0 else 0.5):
+                break
+            if args.stats_interval > 0:
+                _print_stats(server.stats())
         if not server.running:
             print("seeker bus: the dispatch loop stopped (see the log)", flush=True)
             return 1

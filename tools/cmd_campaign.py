@@ -112,18 +112,28 @@ def configure(parser: argparse.ArgumentParser) -> None:
     at.add_live_argument(parser, "each trial while it runs (with --live one worker by default)")
 
 
-def _on_sigterm(signum: int, frame: object) -> None:
-    raise Terminated
-
-
 def run(args: argparse.Namespace) -> int:
     import signal
 
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)  # the CLI's own process only
+    # The first SIGINT/SIGTERM interrupts the campaign (KeyboardInterrupt / Terminated, as
+    # Ctrl-C always did); any further one is only counted: it must not interrupt the
+    # interruption (stopping the workers, writing the summaries). The handler takes no lock.
+    received: list[int] = []
+
+    def on_signal(signum: int, frame: object) -> None:
+        received.append(signum)
+        if len(received) == 1:
+            raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # started in the background
+    sigs = (signal.SIGTERM,) if ignored else (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, on_signal) for s in sigs}  # the CLI's own process only
     try:
         return _run(args)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if not received:  # once stopping, a late signal must not kill it on its way out
+            for s, handler in previous.items():
+                signal.signal(s, handler)
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -10,10 +10,7 @@ SIGINT/SIGTERM.
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
-import threading
-from types import FrameType
 from typing import Any
 
 from tools import argtypes as at
@@ -71,13 +68,10 @@ def run(args: argparse.Namespace) -> int:
     spec = bus_spec_from_args(args, cfg, any_port=True)
     if args.port == 0 and not spec.embedded:
         raise ConfigError("--port", 0, "0 (any free port) only for the embedded bus server")
-    stop = threading.Event()
+    from tools.stop_signal import StopSignal
 
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    # SIGINT/SIGTERM only set a flag (a handler that takes a lock can deadlock: issue 23)
+    with StopSignal() as stop:
         if spec.embedded:
             host = str(spec.kwargs.get("host", cfg.bus.host))
             port = int(spec.kwargs.get("port", cfg.bus.port))
@@ -106,7 +100,10 @@ def run(args: argparse.Namespace) -> int:
                 embedded.stop()
         else:
             sim = Simulator(
-                cfg, seed=args.seed, mass_scale=args.mass_scale, friction_scale=args.friction_scale
+                cfg,
+                seed=args.seed,
+                mass_scale=args.mass_scale,
+                friction_scale=args.friction_scale,
             )
             bus = open_bus(spec)
             view = None
@@ -125,8 +122,5 @@ def run(args: argparse.Namespace) -> int:
             if failure is not None:  # the bus it joined went away
                 print(f"seeker sim: {failure}; stopped", file=sys.stderr, flush=True)
                 return 1
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
     print("seeker sim: stopped", file=sys.stderr, flush=True)
     return 0

@@ -16,7 +16,7 @@ is, keeps serving the live view, and :attr:`McapRecorder.error` says what happen
 ("<file>: [Errno 28] No space left on device").
 
 ``close()`` drains and finalises the file (summary section and footer); it is idempotent
-and may be called from a signal handler (:func:`install_signal_finaliser`).
+and is what :func:`install_signal_finaliser` runs when a signal ends the process.
 
 (An earlier writer in a child process fed through a shared-memory ring was dropped: on this
 project's machines it measured no better than the thread, see BENCHMARKS.md, and its
@@ -25,6 +25,7 @@ unfenced write index was not safe on weakly ordered CPUs.)
 
 from __future__ import annotations
 
+import atexit
 import json
 import signal
 import sys
@@ -262,8 +263,8 @@ class McapRecorder:
     def close(self, timeout_s: float = 30.0) -> RecorderStats:
         """Drain the queue, write the summary section and close the file. Idempotent.
 
-        Safe to call from a signal handler in the main thread, also while another close() is in
-        progress (it then waits for the same writer thread).
+        Safe to call while another close() is in progress (it then waits for the same writer
+        thread). Never from a signal handler: it joins the writer thread (issue 23).
         """
         if self._state is RecorderState.OPEN:
             self._state = RecorderState.CLOSING
@@ -382,15 +383,24 @@ def install_signal_finaliser(
     recorder: McapRecorder,
     signals: tuple[signal.Signals, ...] = (signal.SIGINT, signal.SIGTERM),
 ) -> Callable[[], None]:
-    """Finalise recorder on SIGINT/SIGTERM, then behave as before (previous handler or default).
+    """Make SIGINT/SIGTERM end the process's work with recorder's file finalised.
 
-    With the default handlers, SIGINT then raises KeyboardInterrupt and SIGTERM exits with
-    status 128 + 15. Call from the main thread. Returns a function restoring the old handlers.
+    The first signal behaves as before (the previous handler, or by default SIGINT raises
+    KeyboardInterrupt and SIGTERM exits with status 128 + 15); the recorder is closed as that
+    exception unwinds: by ``restore()`` (the trial runner's exit stack) or, when nothing
+    catches it, at interpreter exit. The handler itself never closes the recorder: close()
+    joins the writer thread and a handler must not block on a lock its own thread may hold
+    (issue 23). A second signal while the first unwinds is only counted, so it cannot cut
+    the finalisation short. Call from the main thread. Returns ``restore``, which closes the
+    recorder (idempotent) and only then puts the old handlers back.
     """
     previous: dict[signal.Signals, SignalHandler] = {s: signal.getsignal(s) for s in signals}
+    fired: list[int] = []
 
     def handler(signum: int, frame: FrameType | None) -> None:
-        recorder.close()
+        fired.append(signum)  # list.append: atomic, takes no lock of ours
+        if len(fired) > 1:
+            return  # already unwinding: let the finalisation finish
         prev = previous.get(signal.Signals(signum))
         if callable(prev):
             prev(signum, frame)
@@ -401,8 +411,11 @@ def install_signal_finaliser(
 
     for s in signals:
         signal.signal(s, handler)
+    atexit.register(recorder.close)  # a signal nobody caught: finalised on the way out
 
     def restore() -> None:
+        recorder.close()
+        atexit.unregister(recorder.close)
         for s, prev in previous.items():
             signal.signal(s, prev if prev is not None else signal.SIG_DFL)
 

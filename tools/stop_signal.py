@@ -1,0 +1,98 @@
+"""SIGINT/SIGTERM as a stop request that a server's main loop waits for.
+
+A Python signal handler runs in the main thread between two bytecodes, possibly while that
+thread holds a lock (a ``threading.Event``'s condition, a queue's mutex, the recorder's
+join). A handler that takes a lock can therefore deadlock its own thread: ``Event.set()``
+from a handler that interrupted another ``Event.set()`` or ``Event.wait()`` blocks for good
+(issue 23: a ``seeker sim`` sent two SIGTERMs 0-0.5 ms apart hung in 1 of 40 tries). So the
+handler here only stores the signal number in an attribute; ``signal.set_wakeup_fd`` makes
+the interpreter's C-level handler write one byte to a socket the loop ``select()``s on, so
+the loop wakes at once instead of at its next timeout. Further signals while the server
+stops change nothing: the shutdown in progress is never cut short (and once a stop was
+requested the handler stays installed after the ``with`` block, so a late second signal
+does not kill the process on its way out).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import select
+import signal
+import socket
+import threading
+from types import FrameType, TracebackType
+from typing import Any, Self
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class StopSignal:
+    """``with StopSignal() as stop: while not stop.wait(0.2): ...`` (main thread only).
+
+    Outside the main thread it installs nothing (``wait`` is then a plain timeout)."""
+
+    def __init__(self, signals: tuple[signal.Signals, ...] = STOP_SIGNALS) -> None:
+        self.signals = signals
+        self.received: int | None = None  # the first signal's number
+        self.count = 0  # signals received (a second SIGTERM is counted, never acted on)
+        self._previous: dict[signal.Signals, Any] = {}
+        self._old_wakeup_fd = -1
+        self._pair: tuple[socket.socket, socket.socket] | None = None
+        self._installed = False
+
+    def _handler(self, signum: int, frame: FrameType | None) -> None:
+        # No lock, no I/O, no call into anything that may take one: two attribute stores.
+        self.count += 1
+        if self.received is None:
+            self.received = signum
+
+    @property
+    def requested(self) -> bool:
+        return self.received is not None
+
+    def __enter__(self) -> Self:
+        if threading.current_thread() is not threading.main_thread():
+            return self
+        r, w = socket.socketpair()
+        r.setblocking(False)
+        w.setblocking(False)
+        self._pair = (r, w)
+        self._old_wakeup_fd = signal.set_wakeup_fd(w.fileno(), warn_on_full_buffer=False)
+        self._previous = {s: signal.signal(s, self._handler) for s in self.signals}
+        self._installed = True
+        return self
+
+    def wait(self, timeout_s: float) -> bool:
+        """Whether a stop was requested, waiting up to timeout_s for one."""
+        if self.received is not None:
+            return True
+        if self._pair is None:
+            threading.Event().wait(timeout_s)  # not the main thread: no handler of ours
+            return self.received is not None
+        r = self._pair[0]
+        readable, _, _ = select.select([r], [], [], timeout_s)
+        if readable:
+            with contextlib.suppress(OSError):
+                while r.recv(4096):
+                    pass
+        return self.received is not None
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if not self._installed:
+            return
+        signal.set_wakeup_fd(self._old_wakeup_fd)
+        if self.received is None:  # no stop asked for: as before
+            for s, handler in self._previous.items():
+                signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+        # else the process is stopping: this handler stays, so that a second SIGTERM arriving
+        # as it exits (a parent's own and the parent-death signal) changes nothing
+        self._installed = False
+        if self._pair is not None:
+            for sock in self._pair:
+                sock.close()
+            self._pair = None
