@@ -15,12 +15,9 @@ from collections.abc import Callable
 from typing import Any
 
 from tools import argtypes as at
+from tools.stop_signal import interrupt_once
 
 HELP = "run many trials of several policies (each on its own simulator) and summarise them"
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, handled as Ctrl-C."""
 
 
 def _positive_int(name: str) -> Callable[[str], int]:
@@ -113,27 +110,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import signal
-
-    # The first SIGINT/SIGTERM interrupts the campaign (KeyboardInterrupt / Terminated, as
-    # Ctrl-C always did); any further one is only counted: it must not interrupt the
-    # interruption (stopping the workers, writing the summaries). The handler takes no lock.
-    received: list[int] = []
-
-    def on_signal(signum: int, frame: object) -> None:
-        received.append(signum)
-        if len(received) == 1:
-            raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
-
-    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # started in the background
-    sigs = (signal.SIGTERM,) if ignored else (signal.SIGINT, signal.SIGTERM)
-    previous = {s: signal.signal(s, on_signal) for s in sigs}  # the CLI's own process only
-    try:
+    # The first SIGINT/SIGTERM interrupts the campaign (KeyboardInterrupt / Terminated);
+    # a further one cannot cut the stopping of the workers or the summaries short
+    with interrupt_once():
         return _run(args)
-    finally:
-        if not received:  # once stopping, a late signal must not kill it on its way out
-            for s, handler in previous.items():
-                signal.signal(s, handler)
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -116,6 +116,15 @@ def _text(d: dict[str, object]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from tools.stop_signal import interrupt_once
+
+    # SIGTERM stops a trial as Ctrl-C does, from its first line (issue 23); within the
+    # control loop both only request a controlled stop (control.loop.interruptible)
+    with interrupt_once():
+        return _run_live(args)
+
+
+def _run_live(args: argparse.Namespace) -> int:
     if args.live is None:
         return _run(args)
     import sys

@@ -20,6 +20,7 @@ import select
 import signal
 import socket
 import threading
+from collections.abc import Iterator
 from types import FrameType, TracebackType
 from typing import Any, Self
 
@@ -96,3 +97,37 @@ class StopSignal:
             for sock in self._pair:
                 sock.close()
             self._pair = None
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, handled as Ctrl-C."""
+
+
+@contextlib.contextmanager
+def interrupt_once() -> Iterator[list[int]]:
+    """SIGINT and SIGTERM raise KeyboardInterrupt (:class:`Terminated` for SIGTERM) once, as
+    Ctrl-C always did; every later one is only counted (in the list yielded), so that it
+    cannot interrupt the interruption (a trial's shutdown, a campaign stopping its workers,
+    the MCAP file's finalisation). The handler takes no lock. SIGINT is left alone when it is
+    ignored (a command started in the background). Main thread only (elsewhere a no-op).
+    Once a signal came, the handlers stay installed: a late one must not kill the process
+    on its way out."""
+    received: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield received
+        return
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        received.append(signum)  # list.append: atomic, no lock of ours
+        if len(received) == 1:
+            raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
+
+    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    sigs = (signal.SIGTERM,) if ignored else (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.signal(s, on_signal) for s in sigs}
+    try:
+        yield received
+    finally:
+        if not received:
+            for s, handler in previous.items():
+                signal.signal(s, handler)

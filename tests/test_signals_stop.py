@@ -1,0 +1,284 @@
+"""SIGTERM/SIGINT at random moments always stop the servers and trials cleanly (issue 23).
+
+A ``seeker sim`` once hung for good: its SIGTERM handler called ``threading.Event.set()``, a
+second SIGTERM arrived while the first handler held the Event's lock, and the second handler
+blocked on that lock in the same thread (1 hang in 40 double SIGTERMs). The handlers now only
+set a flag (tools/stop_signal.py); these tests send single and back-to-back signals
+(SIGTERM+SIGTERM, SIGINT+SIGTERM) at random moments and require a clean stop every time:
+the exit code, no process left, a readable MCAP file where one is written.
+
+The many rounds run the real ``seeker sim``/``seeker bus``/``seeker trial`` code
+(``tools.cli.main``) again and again in one child process, which the test signals with
+``os.kill`` (a process start per round would cost a second each); a few rounds start the
+real commands as processes. ``SEEKER_SIGNAL_ROUNDS`` scales the round counts (e.g. 5 for a
+five-fold soak). Nothing here asserts on time: each wait is for an event (a line, an exit)
+with a generous deadline, failing with what was seen.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import random
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.procs import alive, children_of
+
+ROOT = Path(__file__).resolve().parents[1]
+SCALE = float(os.environ.get("SEEKER_SIGNAL_ROUNDS", "1"))
+DEADLINE_S = 60.0  # per awaited event: generous, a loaded 2-core host is slow
+PATTERNS = (
+    (signal.SIGTERM,),
+    (signal.SIGINT,),
+    (signal.SIGTERM, signal.SIGTERM),
+    (signal.SIGINT, signal.SIGTERM),
+    (signal.SIGTERM, signal.SIGINT),
+)
+
+# The child: runs a seeker command (argv after the round count) again and again in one
+# process, one line "round I" before each and "exit I CODE" after it. Its own handlers
+# behave as Python's defaults during a round (SIGINT raises KeyboardInterrupt, SIGTERM
+# exits 143) and only count a signal that lands between rounds (the test signals a round
+# that may just have ended), so that a late signal never kills the loop itself.
+_LOOP = r"""
+import signal, sys
+from tools.cli import main
+rounds = int(sys.argv[1])
+argv = sys.argv[2:]
+state = {"in_round": False, "late": 0}
+def base(signum, frame):
+    if not state["in_round"]:
+        state["late"] += 1
+        return
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt
+    raise SystemExit(128 + signum)
+for s in (signal.SIGINT, signal.SIGTERM):
+    signal.signal(s, base)
+for i in range(rounds):
+    print(f"round {i}", flush=True)
+    code = None
+    try:
+        try:
+            state["in_round"] = True
+            code = main([a.replace("{i}", str(i)) for a in argv])
+        finally:
+            state["in_round"] = False
+    except SystemExit as exc:  # SIGTERM outside the trial's loop (the recorder finalised)
+        code = exc.code if code is None else code
+    except KeyboardInterrupt:
+        code = 130 if code is None else code
+    print(f"exit {i} {code}", flush=True)
+"""
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
+
+
+class Child:
+    """A child process whose stdout lines arrive on a queue (read by a thread)."""
+
+    def __init__(self, argv: list[str], err_path: Path) -> None:
+        self._err = open(err_path, "w")  # noqa: SIM115 (closed in close())
+        self.err_path = err_path
+        self.proc = subprocess.Popen(
+            argv,
+            cwd=ROOT,
+            env=_env(),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=self._err,
+            text=True,
+        )
+        self.lines: queue.Queue[str | None] = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.put(line.rstrip("\n"))
+        self.lines.put(None)
+
+    def expect(self, prefix: str) -> str:
+        """The next line starting with prefix (others are kept in seen)."""
+        end = time.monotonic() + DEADLINE_S
+        while True:
+            left = end - time.monotonic()
+            try:
+                line = self.lines.get(timeout=max(left, 0.01))
+            except queue.Empty:
+                line = ""
+                if left <= 0:
+                    self.fail(f"no line {prefix!r} within {DEADLINE_S:g} s")
+                continue
+            if line is None:
+                self.fail(f"the process ended before a line {prefix!r}")
+            self.seen.append(line)
+            if line.startswith(prefix):
+                return line
+
+    def fail(self, what: str) -> None:
+        self.proc.kill()
+        self.proc.wait()
+        err = self.err_path.read_text()[-3000:]
+        tail = "\n".join(self.seen[-15:])
+        pytest.fail(f"{what}; last stdout lines:\n{tail}\nstderr tail:\n{err}")
+
+    def wait(self) -> int:
+        try:
+            return self.proc.wait(DEADLINE_S)
+        except subprocess.TimeoutExpired:
+            self.fail(f"still running {DEADLINE_S:g} s after its last round")
+            raise
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+        self._err.close()
+
+
+def _send(pid: int, pattern: tuple[int, ...], rng: random.Random) -> None:
+    for k, sig in enumerate(pattern):
+        if k:  # back to back, or a fraction of a millisecond apart
+            gap = rng.choice((0.0, 0.0, rng.uniform(0.0, 0.002)))
+            if gap:
+                time.sleep(gap)  # when the next signal goes: not an assertion
+        os.kill(pid, sig)
+
+
+def _rounds(n: int) -> int:
+    return max(1, round(n * SCALE))
+
+
+def _serve_rounds(tmp_path: Path, command: list[str], ready: str, rounds: int, seed: int) -> None:
+    rng = random.Random(seed)
+    child = Child([sys.executable, "-c", _LOOP, str(rounds), *command], tmp_path / "err.txt")
+    try:
+        for i in range(rounds):
+            child.expect(f"round {i}")
+            child.expect(ready)
+            time.sleep(rng.uniform(0.0, 0.03))  # a random moment of the serving loop
+            _send(child.proc.pid, rng.choice(PATTERNS), rng)
+            line = child.expect(f"exit {i} ")
+            assert line == f"exit {i} 0", (i, child.seen[-10:])
+        assert child.wait() == 0
+        assert children_of(child.proc.pid) == []
+    finally:
+        child.close()
+
+
+def test_sim_stops_cleanly_on_signals_at_random_moments(tmp_path: Path) -> None:
+    _serve_rounds(tmp_path, ["sim", "--port", "0"], "seeker sim: listening on", _rounds(150), 1)
+
+
+def test_bus_stops_cleanly_on_signals_at_random_moments(tmp_path: Path) -> None:
+    _serve_rounds(tmp_path, ["bus", "--port", "0"], "seeker bus: socketcand on", _rounds(150), 2)
+
+
+@pytest.mark.parametrize("command", ["sim", "bus"])
+def test_server_process_exits_0_on_two_sigterms(tmp_path: Path, command: str) -> None:
+    """The real processes, as a trial stops its simulator (its own SIGTERM and the
+    parent-death signal close together)."""
+    ready = {"sim": "seeker sim: listening on", "bus": "seeker bus: socketcand on"}[command]
+    rng = random.Random(3)
+    for k in range(_rounds(3)):
+        child = Child(
+            [sys.executable, "-m", "tools.cli", command, "--port", "0"], tmp_path / f"e{k}.txt"
+        )
+        try:
+            child.expect(ready)
+            time.sleep(rng.uniform(0.0, 0.05))
+            _send(child.proc.pid, PATTERNS[2 + k % 3], rng)
+            assert child.wait() == 0, child.err_path.read_text()
+            assert not alive(child.proc.pid)
+        finally:
+            child.close()
+
+
+def _readable(path: Path) -> None:
+    from tools.mcap_read import read_mcap
+
+    if path.exists():  # a signal before the recorder opened leaves no file
+        contents = read_mcap(path)  # strict: the summary section and footer are there
+        assert contents.complete, path
+
+
+TRIAL = ["trial", "--twin", "--policy", "optimal", "--coin", "0.4", "--json"]
+#: exit codes of a trial stopped by a signal: 0 it had completed, 130 interrupted (a
+#: controlled stop, or SIGTERM taken as Ctrl-C before or after the loop)
+STOPPED = {0, 130}
+
+
+def test_twin_trial_stops_cleanly_on_signals_at_random_moments(tmp_path: Path) -> None:
+    rng = random.Random(4)
+    rounds = _rounds(12)
+    out = tmp_path / "t{i}.mcap"
+    child = Child(
+        [sys.executable, "-c", _LOOP, str(rounds), *TRIAL, "--out", str(out)],
+        tmp_path / "err.txt",
+    )
+    try:
+        for i in range(rounds):
+            child.expect(f"round {i}")
+            time.sleep(rng.uniform(0.0, 1.5))  # imports, bring-up, the loop or the shutdown
+            _send(child.proc.pid, rng.choice(PATTERNS), rng)
+            line = child.expect(f"exit {i} ")
+            code = int(line.split()[2])
+            # 143: the child's stand-in for SIGTERM's default action, before the command
+            # installed its handlers (the first round's imports)
+            assert code in (*STOPPED, 143), (i, child.seen[-10:])
+            _readable(tmp_path / f"t{i}.mcap")
+        assert child.wait() == 0
+        assert children_of(child.proc.pid) == []
+    finally:
+        child.close()
+
+
+def test_wire_trial_and_its_simulator_stop_cleanly_on_signals(tmp_path: Path) -> None:
+    """Over the wire the trial runs a ``seeker sim`` subprocess; a trial stopped by
+    signals leaves no simulator behind and a readable file."""
+    rng = random.Random(5)
+    for k in range(_rounds(3)):
+        out = tmp_path / f"w{k}.mcap"
+        child = Child(
+            [
+                sys.executable,
+                "-m",
+                "tools.cli",
+                *TRIAL[:1],
+                "--wire",
+                *TRIAL[2:],
+                "--out",
+                str(out),
+            ],
+            tmp_path / f"e{k}.txt",
+        )
+        try:
+            sims: set[int] = set()
+            end = time.monotonic() + DEADLINE_S
+            while not sims:  # the simulator subprocess is up
+                assert time.monotonic() < end, "no simulator subprocess appeared"
+                assert child.proc.poll() is None, child.err_path.read_text()
+                sims.update(children_of(child.proc.pid))
+                time.sleep(0.01)
+            time.sleep(rng.uniform(0.0, 1.0))
+            _send(child.proc.pid, PATTERNS[2 + k % 3], rng)
+            code = child.wait()
+            assert code in STOPPED, child.err_path.read_text()
+            end = time.monotonic() + DEADLINE_S
+            while any(alive(p) for p in sims):  # the simulator stops with its trial
+                assert time.monotonic() < end, f"simulator(s) {sims} still running"
+                time.sleep(0.05)
+            _readable(out)
+        finally:
+            child.close()
