@@ -3,7 +3,7 @@
 A ``seeker sim`` once hung for good: its SIGTERM handler called ``threading.Event.set()``, a
 second SIGTERM arrived while the first handler held the Event's lock, and the second handler
 blocked on that lock in the same thread (1 hang in 40 double SIGTERMs). The handlers now only
-set a flag (tools/stop_signal.py); these tests send single and back-to-back signals
+set a flag (tools/cli/stop_signal.py); these tests send single and back-to-back signals
 (SIGTERM+SIGTERM, SIGINT+SIGTERM) at random moments and require a clean stop every time:
 the exit code, no process left, a readable MCAP file where one is written.
 
@@ -206,7 +206,7 @@ def test_server_process_exits_0_on_two_sigterms(tmp_path: Path, command: str) ->
 
 
 def _readable(path: Path) -> None:
-    from tools.mcap_read import read_mcap
+    from tools.recording.mcap_read import read_mcap
 
     if path.exists():  # a signal before the recorder opened leaves no file
         contents = read_mcap(path)  # strict: the summary section and footer are there

@@ -13,8 +13,8 @@ import argparse
 import sys
 from typing import Any
 
-from tools import argtypes as at
-from tools.busopts import add_bus_arguments
+from tools.cli import argtypes as at
+from tools.cli.busopts import add_bus_arguments
 
 HELP = "run the simulated arm (drives, sensor, sim control) on the embedded bus or a given bus"
 
@@ -48,7 +48,7 @@ def _live_view(args: argparse.Namespace, cfg: Any, sim: Any, server: Any) -> Any
     """The --live view of the simulator's ground truth, or None."""
     if args.live is None:
         return None
-    from tools.live import SimLiveView
+    from tools.foxglove.live import SimLiveView
 
     view = SimLiveView(sim, server, cfg, args.live)
     print(f"seeker sim: live view on ws://{view.server.address}", flush=True)
@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from drivers.errors import ConfigError
     from drivers.link import link_failure
     from sim.simulator import Simulator, run_embedded
-    from tools.busopts import bus_spec_from_args, config_from_args
+    from tools.cli.busopts import bus_spec_from_args, config_from_args
 
     if args.mass_scale <= 0:
         raise ConfigError("--mass-scale", args.mass_scale, "a positive factor (1 = nominal)")
@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     spec = bus_spec_from_args(args, cfg, any_port=True)
     if args.port == 0 and not spec.embedded:
         raise ConfigError("--port", 0, "0 (any free port) only for the embedded bus server")
-    from tools.stop_signal import StopSignal
+    from tools.cli.stop_signal import StopSignal
 
     # SIGINT/SIGTERM only set a flag (a handler that takes a lock can deadlock: issue 23)
     with StopSignal() as stop:

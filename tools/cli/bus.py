@@ -8,8 +8,8 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from sim.bus_stats import BusStats
 
-from tools import argtypes as at
-from tools.stop_signal import StopSignal
+from tools.cli import argtypes as at
+from tools.cli.stop_signal import StopSignal
 
 HELP = "serve a simulated CAN bus (socketcand protocol) and print bus-load statistics"
 
