@@ -13,7 +13,11 @@ back (the server stops reading it while its own transmit queue is full; nothing 
 Timing on the wall clock is not asserted (this machine is shared): "on time" is the server's
 own arbitration wait (offer to the model's release time on the bus clock,
 sim.arbitration), which is what a real CAN bus would impose: at most the frame in
-transmission plus the heads of lower id. How late the server process ran is the host's.
+transmission plus the heads of lower id. That bound is asserted on synthetic time, with the
+same traffic fed to the server's arbiter (issue 23: asserted on the end-to-end run it failed
+now and then, whenever the host left the Python senders or the server unscheduled for
+several periods and a burst of cycles arrived at once); the end-to-end run asserts the
+counts (order, no loss, the flood held back) and reports the waits.
 """
 
 from __future__ import annotations
@@ -272,17 +276,82 @@ def test_every_control_frame_arrives_in_order_at_every_client(loaded: Any) -> No
                 assert got[cob] == expect, f"{rx_name}: frames of 0x{cob:03X} lost or reordered"
 
 
-def test_control_frames_wait_at_most_one_period_for_arbitration(loaded: Any) -> None:
-    """On the bus clock (the model's release time); how late the server process itself ran
-    is the host's and only reported."""
-    _, _, stats = loaded
+def test_the_server_arbitrated_the_saturated_bus(loaded: Any) -> None:
+    """Counts only: the bus was saturated (frames waited) and every control id went through
+    arbitration. How long they waited depends on when this loaded host ran the Python
+    senders and the server (a sender or a server late by several periods offers a burst of
+    cycles at once); the bound on the bus clock is asserted on synthetic time below."""
+    _, traffic, stats = loaded
     assert stats["arbitration"]
     assert stats["queued_total"] > 0  # the bus was saturated: frames did wait
-    print(f"host release lateness: max {stats['max_release_late_us']:.0f} us")
     waits = dict(stats["max_wait_us_by_id"])
+    assert FLOOD_ID in waits  # the flood is what waited
+    print(
+        f"host release lateness: max {stats['max_release_late_us']:.0f} us; control waits "
+        + ", ".join(
+            f"0x{c:03X} {waits.get(c, 0.0):.0f} us" for ids in CONTROL_IDS.values() for c in ids
+        )
+        + f"; generator re-anchored {traffic.late_cycles} times"
+    )
+
+
+def test_control_frames_wait_at_most_one_period_for_arbitration() -> None:
+    """The bound on the bus clock, deterministic: the load above (control traffic of both
+    drives and the sensor, a flood at the wire's limit held back by the server's
+    back-pressure) fed to the server's arbiter on synthetic time, read the way a server
+    process on a loaded host reads it: mostly every period, but after seeded gaps of up to
+    three periods in which it did not run (the frames of those cycles then arrive at once,
+    stamped with the read time; the preemption margin, five periods of backlog, is sized for
+    such bursts). Every control frame is released within one period of its offer (the
+    arbiter's own wait statistic, the one the server reports). A server the host did not run
+    for five periods or more sees bursts of five cycles and more: their frames do wait
+    longer, which is why the end-to-end run above cannot assert the bound."""
+    import random
+
+    from sim.arbitration import Arbiter, ArbitrationSettings, Offer
+    from tests.test_wire_load import Tx, control_cycle
+
+    settings = ArbitrationSettings.from_config(CFG)
+    arb: Arbiter[Tx] = Arbiter(BITRATE, settings)
+    rng = random.Random(8)
+    cycles = int(RUN_S / PERIOD_S)
+    offers = sorted((tx for k in range(cycles) for tx in control_cycle(k)), key=lambda x: x.t_s)
+    for k in range(cycles):
+        if k % 10 == 0:
+            offers.append(Tx(0x183, False, bytes(5), "sensor", k * PERIOD_S + 20e-6, k))
+    offers.sort(key=lambda x: x.t_s)
+    limit, resume_below = settings.max_pending, settings.max_pending // 2
+    flood_n, in_flight, held, oi = 0, 0, False, 0
+    released_ctl = 0
+    now = 0.0
+    while now < RUN_S or arb.pending:
+        while (frame := arb.pop_ready(now)) is not None:  # what has won by now
+            if frame.origin == "flood":
+                in_flight -= 1
+            else:
+                released_ctl += 1
+        held = held and in_flight >= resume_below
+        while oi < len(offers) and offers[oi].t_s <= now:  # what arrived meanwhile
+            if arb.offer(offers[oi], now) is Offer.QUEUED:
+                pass  # waits: released by pop_ready, the wait counted by the arbiter
+            oi += 1
+        due = int(min(now, RUN_S) * FLOOD_FPS)
+        while not held and flood_n < due:
+            v = arb.offer(Tx(FLOOD_ID, False, bytes(8), "flood", now, flood_n), now)
+            assert v is not Offer.DROPPED  # held back before its queue is full
+            flood_n += 1
+            in_flight += v is Offer.QUEUED
+            held = in_flight >= limit
+        # the next read: one period on, or after a gap the host did not run the server
+        gap = rng.choice((1,) * 12 + (2, 3)) if now < RUN_S else 1
+        now += gap * PERIOD_S
+    st = arb.stats()
+    assert st.queued_total > 0 and st.dropped_total == 0  # saturated, nothing lost
+    waits = dict(st.max_wait_by_id)
+    assert waits.get(FLOOD_ID, 0.0) > PERIOD_S  # the flood waited, for many periods
     for ids in CONTROL_IDS.values():
         for cob in ids:
-            assert waits.get(cob, 0.0) <= PERIOD_S * 1e6, (hex(cob), waits.get(cob))
+            assert waits.get(cob, 0.0) <= PERIOD_S, (hex(cob), waits.get(cob))
 
 
 def test_the_flood_is_held_back_not_dropped(loaded: Any) -> None:
