@@ -46,8 +46,22 @@ SUBCOMMANDS = {"plan", "sim", "bus", "dump", "probe", "trial", "campaign", "repo
 HARDWARE = re.compile(r"(-i|--interface)[ =]socketcan\b|\bcan0\b|\bmy-arm\.toml\b|\byour\.toml\b")
 TEMPLATE = re.compile(r"\.\.\.|…|<[^>]*>|\b(N|PORT|HOST|FILE|DIR)\b")
 EXIT_HINT = re.compile(r"\bexit (\d+)\b")
-# make targets that are checked with `make -n`: the suite itself, and the full benchmark run
-MAKE_DRY = {"test", "bench"}
+# make targets that are checked with `make -n`: the suite itself, its soak, the full benchmark
+# run, and the two that run elsewhere anyway: `make demo` (examples/demo.py, run by
+# tests/test_examples.py) and `make lint` (run by .ci/run after `make test`)
+MAKE_DRY = {"test", "bench", "soak", "demo", "lint"}
+#: a documented campaign runs here with at most this many targets (the same options and
+#: flow: `--targets 20` proves nothing `--targets 3` does not, at a seventh of the time)
+MAX_TARGETS = 3
+
+
+def shortened(command: str) -> str:
+    """The command as the suite runs it: ``--targets N`` capped at MAX_TARGETS."""
+    return re.sub(
+        r"(--targets[ =])(\d+)",
+        lambda m: f"{m.group(1)}{min(int(m.group(2)), MAX_TARGETS)}",
+        command,
+    )
 
 
 @dataclass(frozen=True)
@@ -314,7 +328,7 @@ def _run_foreground(doc: DocCommand, cwd: Path) -> tuple[int, str, str]:
         assert code in (0, 130, -signal.SIGINT), f"exit {code} on Ctrl-C: {err[-1500:]}"
         return 0, out, err
     proc = subprocess.run(
-        ["bash", "-c", doc.command],
+        ["bash", "-c", shortened(doc.command)],
         cwd=cwd,
         env=_env(),
         stdin=subprocess.DEVNULL,

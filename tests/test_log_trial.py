@@ -43,10 +43,15 @@ def test_real_trial_file_conforms_and_holds_every_cyclic_frame(trial: Any) -> No
     c = read_mcap(path)
     assert c.complete
     schemas = {ch.topic: ch for ch in c.channels.values()}
+    # one validator per channel, its schema checked once (jsonschema.validate checks the
+    # schema against the meta-schema again for every message: ~100 s for one trial's file)
+    validators = {}
+    for topic, ch in schemas.items():
+        assert ch.schema is not None, topic
+        jsonschema.Draft202012Validator.check_schema(ch.schema)
+        validators[topic] = jsonschema.Draft202012Validator(ch.schema)
     for m in c.messages:
-        s = schemas[m.topic].schema
-        assert s is not None
-        jsonschema.validate(m.data, s, cls=jsonschema.Draft202012Validator)
+        validators[m.topic].validate(m.data)
         required = OFFICIAL_REQUIRED.get(schemas[m.topic].schema_name, {})
         for where, fields in required.items():
             for obj in _objects_at(m.data, where):

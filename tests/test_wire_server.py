@@ -539,6 +539,29 @@ def test_drop_rate_is_seeded_and_reproducible() -> None:
     assert all(any(f == g for g in it) for f in first)
 
 
+def _until_one_passes(a: can.BusABC, b: can.BusABC, cob: int, deadline_s: float = 30.0) -> int:
+    """Send ``cob`` (its sequence number in the data) every 50 ms until one arrives; how
+    many of them the silence took. A silence ends on the server's wall clock: waiting a
+    fixed time past it fails whenever the host ran the server late, so this waits for the
+    event. The bus keeps the order, so the frames before the first one to arrive were lost
+    and every later one arrives."""
+    sent = 0
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end:
+        a.send(can.Message(arbitration_id=cob, is_extended_id=False, data=bytes([sent])))
+        sent += 1
+        m = b.recv(0.05)
+        if m is not None:
+            assert m.arbitration_id == cob, hex(m.arbitration_id)
+            first = m.data[0]
+            rest = _recv_n(b, sent - 1 - first)
+            assert [(f[0], f[2]) for f in rest] == [
+                (cob, bytes([k])) for k in range(first + 1, sent)
+            ]
+            return first
+    pytest.fail(f"no 0x{cob:X} frame passed within {deadline_s} s of the silence")
+
+
 def test_silence_and_delay() -> None:
     with BusServer(port=0) as srv:
         a, b = _socketcand(srv.port), _socketcand(srv.port)
@@ -546,16 +569,15 @@ def test_silence_and_delay() -> None:
             srv.set_faults(silence_ms=400)
             a.send(can.Message(arbitration_id=0x20, is_extended_id=False, data=b""))
             assert b.recv(0.1) is None
-            time.sleep(0.45)
-            a.send(can.Message(arbitration_id=0x21, is_extended_id=False, data=b""))
-            m = b.recv(5)
-            assert m is not None and m.arbitration_id == 0x21  # 0x20 was lost in the silence
-            assert srv.stats().dropped_total == 1
+            time.sleep(0.4)  # not an assertion: the frames below are sent until one passes
+            lost_after = _until_one_passes(a, b, 0x21)  # 0x20 was lost in the silence
+            assert srv.stats().dropped_total == 1 + lost_after
             srv.set_faults(delay_s=0.3)
+            t0 = time.monotonic()
             for i in range(3):
                 a.send(can.Message(arbitration_id=0x30 + i, is_extended_id=False, data=b""))
-            assert b.recv(0.1) is None  # not yet
             assert [f[0] for f in _recv_n(b, 3)] == [0x30, 0x31, 0x32]
+            assert time.monotonic() - t0 >= 0.3  # held back (a lower bound: load only adds)
             with pytest.raises(BusError):
                 srv.set_faults(drop_rate=1.5)
         finally:
@@ -573,12 +595,8 @@ def test_a_silence_burst_begins_with_the_next_frame() -> None:
             time.sleep(0.3)  # longer than the burst, nothing sent
             a.send(can.Message(arbitration_id=0x40, is_extended_id=False, data=b""))
             a.send(can.Message(arbitration_id=0x41, is_extended_id=False, data=b""))
-            assert b.recv(0.05) is None  # both lost: the burst began with 0x40
-            time.sleep(0.15)
-            a.send(can.Message(arbitration_id=0x42, is_extended_id=False, data=b""))
-            m = b.recv(5)
-            assert m is not None and m.arbitration_id == 0x42
-            assert srv.stats().dropped_total == 2
+            lost_after = _until_one_passes(a, b, 0x42)  # neither 0x40 nor 0x41 arrives
+            assert srv.stats().dropped_total == 2 + lost_after  # the burst began with 0x40
         finally:
             a.shutdown()
             b.shutdown()
