@@ -34,12 +34,15 @@ from tests.procs import alive, children_of
 ROOT = Path(__file__).resolve().parents[1]
 SCALE = float(os.environ.get("SEEKER_SIGNAL_ROUNDS", "1"))
 DEADLINE_S = 60.0  # per awaited event: generous, a loaded 2-core host is slow
+# (the tests' own timeout is raised to 300 s so that a hang fails with what was seen)
 PATTERNS = (
     (signal.SIGTERM,),
     (signal.SIGINT,),
     (signal.SIGTERM, signal.SIGTERM),
     (signal.SIGINT, signal.SIGTERM),
     (signal.SIGTERM, signal.SIGINT),
+    (signal.SIGTERM, signal.SIGTERM),
+    (signal.SIGTERM, signal.SIGTERM, signal.SIGTERM),
 )
 
 # The child: runs a seeker command (argv after the round count) again and again in one
@@ -148,11 +151,14 @@ class Child:
 
 
 def _send(pid: int, pattern: tuple[int, ...], rng: random.Random) -> None:
+    """The signals of pattern, each after the one before by 0-0.5 ms (spun, not slept: a
+    sleep that short overshoots): the window in which the old handler deadlocked, a second
+    signal landing while the first handler ran."""
     for k, sig in enumerate(pattern):
-        if k:  # back to back, or a fraction of a millisecond apart
-            gap = rng.choice((0.0, 0.0, rng.uniform(0.0, 0.002)))
-            if gap:
-                time.sleep(gap)  # when the next signal goes: not an assertion
+        if k and rng.random() < 0.8:  # else back to back
+            until = time.perf_counter() + rng.uniform(0.0, 0.0005)
+            while time.perf_counter() < until:  # when the next signal goes: not an assertion
+                pass
         os.kill(pid, sig)
 
 
@@ -177,14 +183,17 @@ def _serve_rounds(tmp_path: Path, command: list[str], ready: str, rounds: int, s
         child.close()
 
 
+@pytest.mark.timeout(int(300 * max(1.0, SCALE)))
 def test_sim_stops_cleanly_on_signals_at_random_moments(tmp_path: Path) -> None:
     _serve_rounds(tmp_path, ["sim", "--port", "0"], "seeker sim: listening on", _rounds(150), 1)
 
 
+@pytest.mark.timeout(int(300 * max(1.0, SCALE)))
 def test_bus_stops_cleanly_on_signals_at_random_moments(tmp_path: Path) -> None:
     _serve_rounds(tmp_path, ["bus", "--port", "0"], "seeker bus: socketcand on", _rounds(150), 2)
 
 
+@pytest.mark.timeout(int(300 * max(1.0, SCALE)))
 @pytest.mark.parametrize("command", ["sim", "bus"])
 def test_server_process_exits_0_on_two_sigterms(tmp_path: Path, command: str) -> None:
     """The real processes, as a trial stops its simulator (its own SIGTERM and the
@@ -219,6 +228,7 @@ TRIAL = ["trial", "--twin", "--policy", "optimal", "--coin", "0.4", "--json"]
 STOPPED = {0, 130}
 
 
+@pytest.mark.timeout(int(300 * max(1.0, SCALE)))
 def test_twin_trial_stops_cleanly_on_signals_at_random_moments(tmp_path: Path) -> None:
     rng = random.Random(4)
     rounds = _rounds(12)
@@ -244,6 +254,7 @@ def test_twin_trial_stops_cleanly_on_signals_at_random_moments(tmp_path: Path) -
         child.close()
 
 
+@pytest.mark.timeout(int(300 * max(1.0, SCALE)))
 def test_wire_trial_and_its_simulator_stop_cleanly_on_signals(tmp_path: Path) -> None:
     """Over the wire the trial runs a ``seeker sim`` subprocess; a trial stopped by
     signals leaves no simulator behind and a readable file."""

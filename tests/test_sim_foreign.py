@@ -42,9 +42,14 @@ def test_a_foreign_sync_producer_reaches_the_bus_and_the_nodes() -> None:
         assert m.sdo_write(SIMCTL, OBJ_FOREIGN, 1, _u16(0))[0] == 0x60
         producer_gone = _wait(lambda: "sync" not in m.sim.simctl.foreign)  # type: ignore[union-attr]
         assert producer_gone
-        time.sleep(0.02)
         n = len(_sent(m, 0x080))
-        assert m.sim.sync_count == n  # every foreign SYNC also clocked the simulated nodes
+        # every foreign SYNC also clocked the simulated nodes (waited for: the last one may
+        # still be on its way through the bus when the producer is gone)
+        assert _wait(lambda: m.sim.sync_count == len(_sent(m, 0x080)), 60.0), (
+            m.sim.sync_count,
+            n,
+        )
+        n = len(_sent(m, 0x080))
         time.sleep(0.05)
         assert len(_sent(m, 0x080)) == n  # stopped
     finally:

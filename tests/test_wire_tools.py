@@ -188,10 +188,10 @@ def test_seeker_bus_reports_who_was_held_back() -> None:
         flood.send(
             b"".join(send_element(0x7F0, i.to_bytes(4, "little") + bytes(4)) for i in range(n))
         )
-        deadline = time.monotonic() + 5
+        deadline = time.monotonic() + 60  # generous: a loaded host delivers them late
         while len(rx.seen.get(0x7F0, [])) < n and time.monotonic() < deadline:
             time.sleep(0.02)
-        time.sleep(0.2)
+        time.sleep(0.2)  # not an assertion: a frame too many would arrive meanwhile
         got = rx.seen.get(0x7F0, [])
         address = flood.address
         rx.close()
