@@ -27,7 +27,8 @@ from typing import Any
 import pytest
 
 from drivers.config import SeekerConfig
-from tools.campaign.run import TrialSpec, plan_campaign, run_real_trial
+from tools.campaign.run import run_real_trial
+from tools.campaign.spec import TrialSpec, plan_campaign
 from tools.recording.mcap_read import read_mcap
 
 WALL_CLOCK_FIELDS = ("compute_median_us", "compute_p99_us", "compute_max_us")  # the host's

@@ -89,8 +89,8 @@ def _check_options(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.config import load_config
     from drivers.errors import ConfigError
+    from drivers.validation import load_config
     from sim.arbitration import ArbitrationSettings
 
     cfg = load_config(args.config)
