@@ -43,6 +43,8 @@ BITRATE = CFG.bus.bitrate
 PERIOD_S = CFG.control.period_ns / 1e9
 #: how long the load runs [s] (wall clock)
 RUN_S = 2.0
+#: control cycles the generator sends, however long the host takes for them
+CYCLES = int(RUN_S / PERIOD_S)
 FLOOD_ID = 0x7FF
 #: frames per second the wire carries with 8-byte frames alone (worst-case stuffing)
 FLOOD_FPS = BITRATE / WORST_BITS[False][8]
@@ -162,7 +164,7 @@ def _control(senders: dict[str, Client], stop: threading.Event, t: Traffic) -> N
     late = [0]
     k = 0
     t0 = time.monotonic()
-    while not stop.is_set():
+    while k < CYCLES:  # a count, not a wall-clock span: a loaded host only takes longer
         seq = struct.pack("<H", k & 0xFFFF)
         m.sock.sendall(
             Client.line(0x080, bytes((k & 0xFF,)))
@@ -191,6 +193,7 @@ def _control(senders: dict[str, Client], stop: threading.Event, t: Traffic) -> N
     t.cycles = k
     t.late_cycles = late[0]
     t.sent = dict(sent)
+    stop.set()  # the flood stops with the control traffic
 
 
 def _flood(c: Client, stop: threading.Event, t: Traffic) -> None:
@@ -226,10 +229,9 @@ def loaded(
     ]
     for w in workers:
         w.start()
-    time.sleep(RUN_S)
-    stop.set()
-    for w in workers:
-        w.join(10)
+    for w in workers:  # the control generator sends CYCLES cycles, then stops the flood
+        w.join(600)
+        assert not w.is_alive(), f"{w.name} did not finish"
     # let the backlog drain: the flood's held-back frames go out at the bitrate
     size, quiet_since = -1, time.monotonic()
     deadline = quiet_since + 30
@@ -257,7 +259,7 @@ CONTROL_IDS = {
 
 def test_every_control_frame_arrives_in_order_at_every_client(loaded: Any) -> None:
     clients, traffic, _ = loaded
-    assert traffic.cycles > 0.5 * RUN_S / PERIOD_S  # the generator kept (roughly) its pace
+    assert traffic.cycles == CYCLES  # every cycle sent (late ones re-anchored, none skipped)
     for rx_name, rx in clients.items():
         if rx_name == "flood":
             continue
