@@ -55,8 +55,6 @@ def _listening(port: int) -> bool:
     return False
 
 
-
-
 def _stop(proc: subprocess.Popen[bytes]) -> None:
     """Stop a process and its process group (its own session)."""
     for sig, wait_s in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):

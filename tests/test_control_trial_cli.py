@@ -36,8 +36,6 @@ def _trial(*args: str) -> subprocess.Popen[str]:
     )
 
 
-
-
 def _sim_children(parent: int) -> list[tuple[int, list[str]]]:
     """(pid, argv) of the `seeker sim` processes whose parent is ``parent``."""
     out = []

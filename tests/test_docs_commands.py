@@ -32,6 +32,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -51,8 +52,9 @@ EXIT_HINT = re.compile(r"\bexit (\d+)\b")
 # tests/test_examples.py) and `make lint` (run by .ci/run after `make test`)
 MAKE_DRY = {"test", "bench", "soak", "demo", "lint"}
 #: a documented campaign runs here with at most this many targets (the same options and
-#: flow: `--targets 20` proves nothing `--targets 3` does not, at a seventh of the time)
-MAX_TARGETS = 3
+#: flow: `--targets 20` proves nothing `--targets 4` does not, at a fifth of the time; the
+#: Dask example's fixed `--out file:///tmp/seeker-dask` keeps its 4, so it resumes, as written)
+MAX_TARGETS = 4
 
 
 def shortened(command: str) -> str:
@@ -318,15 +320,31 @@ def _run_server_alone(doc: DocCommand, cwd: Path) -> None:
     _no_traceback(err, doc.command)
 
 
+def _first_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
+    """The first line the process prints (waited for up to timeout_s, '' if none came): a
+    reader like `seeker dump` prints the bus once it is up. A fixed 3 s was not always past
+    its imports on a loaded machine, and its Ctrl-C then printed a KeyboardInterrupt
+    traceback."""
+    assert proc.stdout is not None
+    got: list[str] = []
+    t = threading.Thread(target=lambda: got.append(proc.stdout.readline()), daemon=True)  # type: ignore[union-attr]
+    t.start()
+    t.join(timeout_s)
+    if t.is_alive():
+        return ""  # nothing printed yet: the Ctrl-C below decides (the thread reads on)
+    return got[0] if got else ""
+
+
 def _run_foreground(doc: DocCommand, cwd: Path) -> tuple[int, str, str]:
     if is_server(doc.command) and not HARDWARE.search(doc.command):
         # e.g. `seeker sim ... & seeker dump ...`: the reader runs until Ctrl-C
         proc = _start(doc.command, cwd)
-        time.sleep(3.0)
+        first = _first_line(proc, 60.0)  # up and reading (its imports done), then 3 s more
+        time.sleep(3.0)  # not an assertion: how long it runs before the Ctrl-C
         assert proc.poll() is None, f"`{doc.command}` stopped by itself: {proc.communicate()[1]}"
         code, out, err = _stop(proc)
         assert code in (0, 130, -signal.SIGINT), f"exit {code} on Ctrl-C: {err[-1500:]}"
-        return 0, out, err
+        return 0, first + out, err
     proc = subprocess.run(
         ["bash", "-c", shortened(doc.command)],
         cwd=cwd,

@@ -121,8 +121,6 @@ class SimProcess:
         return int(self.proc.returncode)
 
 
-
-
 # --------------------------------------------------------------------------- the injector
 
 
@@ -873,8 +871,6 @@ def test_embedded_simulator_does_not_outlive_a_killed_trial(tmp_path: Path) -> N
         for pid in sims:  # never leave a stray simulator behind, whatever the outcome
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
-
-
 
 
 # --------------------------------------------------------------------------- fault plumbing

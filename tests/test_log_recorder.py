@@ -373,9 +373,7 @@ def test_a_full_queue_drops_and_counts_never_blocks(tmp_path: Path) -> None:
 
 def test_switch_interval_is_lowered_while_open_and_restored(tmp_path: Path) -> None:
     before = sys.getswitchinterval()
-    rec = open_recorder(
-        str(tmp_path / "s.mcap"), CFG, META, frames=_kin(), switch_interval_s=1e-4
-    )
+    rec = open_recorder(str(tmp_path / "s.mcap"), CFG, META, frames=_kin(), switch_interval_s=1e-4)
     assert sys.getswitchinterval() == pytest.approx(1e-4)
     rec.close()
     rec.close()

@@ -65,6 +65,13 @@ def base(signum, frame):
     raise SystemExit(128 + signum)
 for s in (signal.SIGINT, signal.SIGTERM):
     signal.signal(s, base)
+# a trial's round -1, never signalled: every module the command imports on its way is imported (an
+# exception in the middle of a first import would leave the module half-loaded for the
+# rounds after it in this process; a real process simply exits)
+if argv[0] == "trial":  # (a server's round runs until signalled)
+    print("warm-up", flush=True)
+    main([a.replace("{i}", "warm") for a in argv])
+    print("warm-up done", flush=True)
 for i in range(rounds):
     print(f"round {i}", flush=True)
     code = None

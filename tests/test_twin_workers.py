@@ -31,8 +31,6 @@ CFG = SeekerConfig()
 FIELDS = ("found", "detect_time_s", "total_time_s", "final_error_m", "cycles", "stop_reason")
 
 
-
-
 class ChildWatch(NullSink):
     """Samples this process's children every 100 cycles of the trial."""
 

@@ -216,6 +216,21 @@ def test_can_logger_records_seeker_sim_with_todays_date(
     assert " Rx " in text or "Rx" in text
 
 
+def _established_to(port: int) -> bool:
+    """Whether some TCP connection to 127.0.0.1:port is established (/proc/net/tcp)."""
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            fields = line.split()
+            remote, state = fields[2], fields[3]
+            if state == "01" and int(remote.rsplit(":", 1)[1], 16) == port:
+                return True
+    return False
+
+
 def test_probe_exits_with_one_line_when_the_simulator_dies() -> None:
     sim, port = _start_sim()
     probe = subprocess.Popen(
@@ -227,7 +242,14 @@ def test_probe_exits_with_one_line_when_the_simulator_dies() -> None:
         text=True,
     )
     try:
-        time.sleep(3.0)  # connected and listening (a probe that finished fails below)
+        # connected (an established TCP connection to the simulator's port: a fixed 3 s was
+        # not always enough on a loaded machine, and the probe then found no server), then
+        # a second for its handshake; a probe that finished meanwhile fails below
+        deadline = time.monotonic() + 60
+        while not _established_to(port) and probe.poll() is None:
+            assert time.monotonic() < deadline, "the probe never connected"
+            time.sleep(0.05)
+        time.sleep(1.0)  # not an assertion: the handshake and the listening start
         sim.kill()
         sim.communicate(timeout=20)
         out, err = probe.communicate(timeout=60)
