@@ -24,6 +24,7 @@ from drivers.cia402 import DriveState, Obj, state_from_statusword
 from drivers.config import SeekerConfig
 from drivers.emcy import EMCY_BASE, EmcyCode, decode_emcy
 from drivers.errors import ConfigError, FrameError
+from drivers.foreign import guard_bus
 from drivers.nmt import HEARTBEAT_BASE, NmtState, decode_heartbeat
 from drivers.pdo import PdoCodec
 from drivers.sensor_io import DetectionCodec
@@ -52,6 +53,16 @@ def torque_codecs(cfg: SeekerConfig) -> tuple[PdoCodec, PdoCodec]:
     return codecs
 
 
+def detect_latency_s(cfg: SeekerConfig) -> float:
+    """Latency [s] from the sensor's physical crossing to the feedback sample the loop pairs
+    its edge with: ``control.detect_latency_s``, or when that is negative (the default) the
+    sensor's switching delay plus half a control period (see ControlConfig)."""
+    c = cfg.control
+    if c.detect_latency_s >= 0.0:
+        return c.detect_latency_s
+    return cfg.sensor.switching_delay_s + 0.5 * c.period_ns / 1e9
+
+
 class Feedback:
     """The receive side of the cycle for two drives (index 0, 1) and the sensor (index 2).
 
@@ -75,7 +86,8 @@ class Feedback:
         lockstep: bool,
         expect_enabled: bool,
     ) -> None:
-        self.bus = bus
+        #: the bus behind the master's own-frame guard (the loop's, if it guarded it)
+        self.bus = bus = guard_bus(bus, cfg)
         self.safety = safety
         self.sink = sink
         self._s_ref = s_ref

@@ -1,7 +1,7 @@
 """Deployment end to end: bring-up refuses mismatching hardware; a trial runs unchanged on
 devices with other node ids and encoders when the configuration file says so.
 
-The simulator runs in-process (``sim.simulator.run_embedded`` on a free port) from its own
+The simulator runs in-process (``sim.embedded.run_embedded`` on a free port) from its own
 configuration (what the "hardware" is); the controller gets the configuration under test.
 """
 
@@ -16,6 +16,7 @@ import can
 import pytest
 
 from control.bringup import BringUp
+from control.plans import CoinOnPath
 from control.safety import StopReason
 from control.telemetry import NullSink
 from drivers.bus import open_bus, socketcand_spec
@@ -24,7 +25,7 @@ from drivers.config import Identity, SeekerConfig
 from drivers.errors import DeviceError, IdentityMismatchError
 from drivers.probe import FindingKind, probe
 from drivers.validation import load_config
-from sim.simulator import EmbeddedSimulator, run_embedded
+from sim.embedded import EmbeddedSimulator, run_embedded
 from tools.trial.runner import TrialRequest, TrialResult, run_trial
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -77,7 +78,9 @@ def simulated(hw: SeekerConfig) -> Iterator[tuple[EmbeddedSimulator, can.BusABC]
 def trial(hw: SeekerConfig, cfg: SeekerConfig, coin_s_m: float = 0.3) -> TrialResult:
     with run_embedded(hw, "127.0.0.1", 0) as emb:
         spec = socketcand_spec("127.0.0.1", emb.port, cfg.bus.channel, bitrate=cfg.bus.bitrate)
-        return run_trial(TrialRequest(policy="optimal", coin_s_m=coin_s_m, config=cfg, bus=spec))
+        return run_trial(
+            TrialRequest(policy="optimal", coin=CoinOnPath(coin_s_m), config=cfg, bus=spec)
+        )
 
 
 def test_same_trial_runs_unchanged_on_reconfigured_devices(tmp_path: Path) -> None:

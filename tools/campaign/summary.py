@@ -11,12 +11,13 @@ import math
 from pathlib import Path
 from typing import Any
 
-from control.trial import return_limits, search_profile
+from control.path_setup import return_limits, search_profile
 from drivers.config import SeekerConfig
 from planner.cost import expected_time_s, total_times_s
 from tools.campaign import store
 from tools.campaign.spec import CampaignPlan, TrialSpec, load_results
 from tools.campaign.stats import mean_sem
+from tools.report.raster import summarise_area
 
 #: the paper's ratios to optimal with the ideal return (ERRATA: 1.146447 and √2)
 PAPER_RATIOS: dict[str, float] = {
@@ -47,7 +48,7 @@ CSV_COLUMNS: tuple[str, ...] = (
 
 def model_for(cfg: SeekerConfig) -> tuple[Any, float]:
     """(return model, detection offset [m]) of the controller's own prediction
-    (control.trial: the Ruckig return limits of cfg.ret, cfg.control.detect_offset_m)."""
+    (control.path_setup: the Ruckig return limits of cfg.ret, cfg.control.detect_offset_m)."""
     return return_limits(cfg), cfg.control.detect_offset_m
 
 
@@ -82,8 +83,6 @@ def summarise(
     paper's numbers) and paper_ratio_to_optimal.
     """
     if plan.coins_xy_m:
-        from tools.report.raster import summarise_area
-
         return summarise_area(rows, plan, cfg)
     ret, radius = model_for(cfg)
     found, counts = _found_by_policy(rows, plan)

@@ -39,6 +39,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, Protocol, Self
 
+from control.path_setup import path_from_config
 from control.telemetry import CycleRecord, LogLevel
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
@@ -122,8 +123,6 @@ def _check_options(
 
 
 def _config_path(cfg: SeekerConfig) -> PlanPath:
-    from control.trial import path_from_config
-
     return path_from_config(cfg.path, cfg.sensor.sensing_radius_m)
 
 
