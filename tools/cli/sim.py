@@ -19,6 +19,7 @@ from drivers.link import link_failure
 from sim.embedded import run_embedded
 from sim.simulator import Simulator
 from tools.cli.busopts import bus_spec_from_args, config_from_args
+from tools.cli.stop_signal import StopSignal
 from tools.foxglove.live import SimLiveView
 
 
@@ -39,8 +40,6 @@ def run(args: argparse.Namespace) -> int:
     spec = bus_spec_from_args(args, cfg, any_port=True)
     if args.port == 0 and not spec.embedded:
         raise ConfigError("--port", 0, "0 (any free port) only for the embedded bus server")
-    from tools.cli.stop_signal import StopSignal
-
     # SIGINT/SIGTERM only set a flag (a handler that takes a lock can deadlock: issue 23)
     with StopSignal() as stop:
         if spec.embedded:

@@ -23,6 +23,7 @@ from drivers.errors import ConfigError, TrialError
 from drivers.robot import load_robot
 from drivers.validation import validate
 from tools.cli.busopts import config_from_args, trial_bus
+from tools.cli.stop_signal import interrupt_once
 from tools.foxglove.live import serving
 from tools.recording.recorder import Publisher
 from tools.trial.runner import TrialRequest, run_trial
@@ -75,8 +76,6 @@ def _text(d: dict[str, object], tp: TrialPlan) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tools.cli.stop_signal import interrupt_once
-
     # SIGTERM stops a trial as Ctrl-C does, from its first line (issue 23); within the
     # control loop both only request a controlled stop (control.loop.interruptible)
     with interrupt_once():
