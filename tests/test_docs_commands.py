@@ -42,8 +42,13 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 DEFAULT_PORT = 29536
+# `seeker identify` is not run from the documents: its 20 s excitation on the twin outlasts
+# the drives' 500 ms communication timeout whenever this shared machine stalls the process
+# that long (tests/test_identify_run.py runs it with a lenient timeout)
 SUBCOMMANDS = {"plan", "sim", "bus", "dump", "probe", "trial", "campaign", "report", "bench"}
-HARDWARE = re.compile(r"(-i|--interface)[ =]socketcan\b|\bcan0\b|\bmy-arm\.toml\b|\byour\.toml\b")
+HARDWARE = re.compile(
+    r"(-i|--interface)[ =]socketcan\b|\bcan0\b|\bmy-arm(\.identified)?\.toml\b|\byour\.toml\b"
+)
 TEMPLATE = re.compile(r"\.\.\.|…|<[^>]*>|\b(N|PORT|HOST|FILE|DIR)\b")
 EXIT_HINT = re.compile(r"\bexit (\d+)\b")
 # make targets that are checked with `make -n`: the suite itself, its soak, the full benchmark
