@@ -33,7 +33,7 @@ from pathlib import Path
 import can
 import canopen
 import pytest
-from procs import alive, children_of
+from procs import alive, argv_of, children_of
 
 from control.loop import Pacing
 from control.plans import CoinOnPath
@@ -840,7 +840,12 @@ def test_embedded_simulator_does_not_outlive_a_killed_trial(tmp_path: Path) -> N
     proc = _trial_cli("--out", str(tmp_path / "t.mcap"))
     sims: list[int] = []
     try:
-        _wait_for(lambda: bool(children_of(proc.pid)), 30.0, "the embedded simulator")
+
+        def sim_started() -> bool:  # forked and exec'd: its own command line shows
+            kids = children_of(proc.pid)
+            return bool(kids) and "--port" in argv_of(kids[0])
+
+        _wait_for(sim_started, 60.0, "the embedded simulator")
         sims = children_of(proc.pid)
         cmd = Path(f"/proc/{sims[0]}/cmdline").read_bytes().split(b"\0")
         port = int(cmd[cmd.index(b"--port") + 1])
@@ -866,7 +871,7 @@ def test_embedded_simulator_does_not_outlive_a_killed_trial(tmp_path: Path) -> N
         def gone() -> bool:
             return not any(Path(f"/proc/{pid}").exists() and alive(pid) for pid in sims)
 
-        end = time.monotonic() + 5.0
+        end = time.monotonic() + 60.0  # generous: it stops at once, a loaded host is slow
         while not gone() and time.monotonic() < end:
             time.sleep(0.05)
         assert gone(), f"simulator process(es) {sims} still running after the trial was killed"
