@@ -51,8 +51,25 @@ HARDWARE = re.compile(
 )
 TEMPLATE = re.compile(r"\.\.\.|…|<[^>]*>|\b(N|PORT|HOST|FILE|DIR)\b")
 EXIT_HINT = re.compile(r"\bexit (\d+)\b")
-# make targets that are checked with `make -n`: the suite itself, and the full benchmark run
-MAKE_DRY = {"test", "bench"}
+# make targets that are checked with `make -n`: the suite itself, its soak, the full benchmark
+# run, and the two that run elsewhere anyway: `make demo` (examples/demo.py, run by
+# tests/test_examples.py) and `make lint` (run by .ci/run after `make test`)
+MAKE_DRY = {"test", "bench", "soak", "demo", "lint"}
+#: a documented campaign runs here with at most this many targets (the same options and
+#: flow: `--targets 20` proves nothing `--targets 4` does not, at a fifth of the time; the
+#: Dask example's fixed `--out file:///tmp/seeker-dask` keeps its 4, so it resumes, as written)
+MAX_TARGETS = 4
+
+
+def shortened(command: str) -> str:
+    """The command as the suite runs it: ``--targets N`` capped at MAX_TARGETS."""
+    return re.sub(
+        r"(--targets[ =])(\d+)",
+        lambda m: f"{m.group(1)}{min(int(m.group(2)), MAX_TARGETS)}",
+        command,
+    )
+
+
 #: the udp_multicast group the documents print (python-can's default IPv4 group); each test
 #: runs its commands on a group and UDP port of its own instead, since a socket bound to a
 #: UDP port receives every group joined on the host, and other runs share this machine
@@ -370,9 +387,9 @@ def _run_foreground(doc: DocCommand, cwd: Path) -> tuple[int, str, str]:
         code, out, err = _stop(server)
         err = first + err
         assert code in (0, 130, -signal.SIGINT), f"exit {code} on Ctrl-C: {err[-1500:]}"
-        return 0, out, err
+        return 0, first + out, err
     proc = subprocess.run(
-        ["bash", "-c", doc.command],
+        ["bash", "-c", shortened(doc.command)],
         cwd=cwd,
         env=_env(),
         stdin=subprocess.DEVNULL,

@@ -32,6 +32,7 @@ from drivers.validation import validate
 from tools.cli.busopts import config_from_args, trial_bus
 from tools.cli.outputs import check_output_file
 from tools.cli.progress import working
+from tools.cli.stop_signal import interrupt_once
 from tools.foxglove.live import LiveServer, serving
 from tools.recording.recorder import Publisher
 from tools.trial.runner import TrialRequest, run_trial
@@ -86,6 +87,13 @@ def _text(d: dict[str, object], tp: TrialPlan) -> str:
 def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         check_output_file("--out", args.out, (".mcap",))
+    # SIGTERM stops a trial as Ctrl-C does, from its first line (issue 23); within the
+    # control loop both only request a controlled stop (control.loop.interruptible)
+    with interrupt_once():
+        return _run_live(args)
+
+
+def _run_live(args: argparse.Namespace) -> int:
     if args.live is None:
         if args.live_wait is not None:
             raise ConfigError("--live-wait", args.live_wait, "only with --live")
