@@ -145,10 +145,7 @@ class Simulator:
         comm_watchdog: bool = True,
     ) -> None:
         self.cfg = validate(cfg)
-        #: the drives' communication-loss watchdog on the wall clock (False: the in-process
-        #: twin, where the controller steps the simulator in its own thread, so a host that
-        #: stalls the controller stalls the bus with it and the silence is not a lost bus)
-        self.comm_watchdog = comm_watchdog
+        self.comm_watchdog = comm_watchdog  # see tick()
         self.seed = seed
         self.period_ns = cfg.control.period_ns
         self._period_s = self.period_ns * 1e-9
@@ -172,20 +169,7 @@ class Simulator:
         self._bus: can.BusABC | None = None
         self._lock = threading.RLock()
         send = self._send
-
-        def drive(i: int) -> SimDrive:
-            d = cfg.drives[i]
-            return SimDrive(
-                d,
-                _object_dictionary(cfg, d.name),
-                self.network,
-                send,
-                period_ns=self.period_ns,
-                joint_limits_rad=cfg.arm.joint_limits_rad[i],
-                wall_clock_ns=wall_clock_ns,
-            )
-
-        self.drives: tuple[SimDrive, SimDrive] = (drive(0), drive(1))
+        self.drives: tuple[SimDrive, SimDrive] = (self._drive(0), self._drive(1))
         self.sensor = InductiveSensor(
             cfg.sensor,
             self.robot,
@@ -217,6 +201,18 @@ class Simulator:
         self._rx: threading.Thread | None = None
         self._running = False
         self.reset_arm(self._home_q())
+
+    def _drive(self, i: int) -> SimDrive:
+        d = self.cfg.drives[i]
+        return SimDrive(
+            d,
+            _object_dictionary(self.cfg, d.name),
+            self.network,
+            self._send,
+            period_ns=self.period_ns,
+            joint_limits_rad=self.cfg.arm.joint_limits_rad[i],
+            wall_clock_ns=self._wall,
+        )
 
     def _init_lockstep_state(self, frame_loss: FrameLoss | None) -> None:
         #: armed until the first commanded torque (FrameLoss)
@@ -366,8 +362,10 @@ class Simulator:
         """Wall-clock housekeeping: heartbeats and drive cycles while no SYNC flows (while
         SYNCs flow both go with the bus clock, in :meth:`_on_sync`, so that a lockstep
         trial's automatic drive transitions, e.g. the end of a quick stop, fall on the same
-        SYNC every run), and the communication-loss watchdog always (unless ``comm_watchdog``
-        is off: the in-process twin)."""
+        SYNC every run), and the communication-loss watchdog always, unless ``comm_watchdog``
+        is off: the in-process twin, where the controller steps the simulator in its own
+        thread, so a host that stalls the controller stalls the bus with it and the silence
+        is not a lost bus."""
         with self._lock:
             wall = self._wall()
             flowing = wall - self._last_sync_wall_ns < SYNC_FLOW_NS
