@@ -251,10 +251,15 @@ def test_the_raster_prompt_without_an_operator_is_one_line_and_exit_2(tmp_path: 
     r = _trial_stdin(None, *_real_hardware_args(tmp_path, "raster"))
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr and "EOFError" not in r.stderr, r.stderr
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip() and not _progress(ln)]
     assert PROMPT in lines[0] and "(0.0100, 0.4100) m" in lines[0], r.stderr
     assert len(lines) == 2 and lines[1].startswith("seeker trial: error: no operator"), r.stderr
     assert r.stdout == ""
+
+
+def _progress(line: str) -> bool:
+    """The line a long computation prints before it starts (tools.cli.progress.working)."""
+    return line.startswith("seeker trial: ") and line.rstrip().endswith(" ...")
 
 
 @pytest.mark.parametrize("path", ["line", "raster"])
@@ -273,6 +278,8 @@ def test_ctrl_c_at_the_prompt_aborts_with_nothing_enabled(tmp_path: Path, path: 
     try:
         assert proc.stderr is not None
         first = proc.stderr.readline()  # blocks until the prompt (after bring-up's checks)
+        while _progress(first):  # a raster trial first says what it plans (issue 28)
+            first = proc.stderr.readline()
         assert PROMPT in first, first
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=60)  # stdin stays open: the interrupt, not an ended stdin, stops it

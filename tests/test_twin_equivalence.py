@@ -23,6 +23,7 @@ import pytest
 
 from control.loop import Pacing
 from control.plans import CoinInPlane, CoinOnPath
+from control.safety import StopReason
 from drivers.bus import socketcand_spec
 from drivers.config import SeekerConfig
 from drivers.validation import load_config
@@ -75,6 +76,15 @@ def lockstep_held(frames: list[tuple[int, int, str, str]]) -> bool:
     return all(sorted(v) == sorted(MOTION) for v in per_cycle.values())
 
 
+def _host_held(wire: TrialResult, mcap: Path) -> bool:
+    """The wire trial ran as the host allows a lockstep comparison: its lockstep held, and
+    its separate simulator process did not see the controller silent for the drives'
+    wall-clock comm_timeout_ms (EMCY 0x8130, which a host that starves either process for
+    half a second gives; the twin keeps no such watchdog, docs/ARCHITECTURE.md)."""
+    starved = wire.stop_reason is StopReason.EMCY and "0x8130" in wire.stop_message
+    return lockstep_held(_frames(mcap)) and not starved
+
+
 def _fields(r: TrialResult) -> dict[str, Any]:
     d = r.to_json_dict()
     return {k: d[k] for k in FIELDS}
@@ -105,9 +115,9 @@ def test_twin_equals_wire_for_each_policy(
     assert lockstep_held(_frames(tmp_path / "twin.mcap"))  # the twin always is
     for _ in range(3):  # the wire again only when the loaded host broke its lockstep
         wire = run_trial(replace(req, out_path=str(tmp_path / "wire.mcap")))
-        if lockstep_held(_frames(tmp_path / "wire.mcap")):
+        if _host_held(wire, tmp_path / "wire.mcap"):
             break
-        print("the wire fell out of lockstep (host load); running it again")
+        print(f"the loaded host broke the wire's lockstep ({wire.stop_message}); again")
     assert twin.found and twin.stop_reason.completed
     _assert_same(twin, wire, tmp_path)
 
@@ -123,7 +133,7 @@ def test_twin_equals_wire_for_a_raster_trial(tmp_path: Path) -> None:
     )
     for _ in range(3):  # the wire again only when the loaded host broke its lockstep
         wire = run_trial(replace(req, out_path=str(tmp_path / "wire.mcap")), config_path=str(path))
-        if lockstep_held(_frames(tmp_path / "wire.mcap")):
+        if _host_held(wire, tmp_path / "wire.mcap"):
             break
     assert twin.found
     _assert_same(twin, wire, tmp_path)
