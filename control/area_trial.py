@@ -16,17 +16,19 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
 
 from control.computed_torque import torque_envelope
+from control.loop import detect_latency_s
 from control.plans import path_from_config, return_limits
 from control.trial import TrialPlan, torque_limits_nm
 from drivers.config import PathConfig, ReturnConfig, SeekerConfig
 from drivers.errors import TrialError
 from drivers.robot import Robot
+from planner.chord_locate import ChordLocator, ErrorBounds, LocateModel, error_bounds_m
 from planner.density import Density
 from planner.errors import PlanningError
 from planner.localize import CoinLocator, DetectionGeometry, rectangle_support
@@ -56,6 +58,16 @@ class AreaPlan:
     runout_m: float = 0.0
     #: box (x_min, y_min, x_max, y_max) [m] of the path and every possible return
     motion_box_m: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    #: path.raster_locate = "chord": the chord locator, the model of its manoeuvre (the
+    #: predictions) and its stated error bounds; None for "first-edge" (``locator`` alone)
+    chord: ChordLocator | None = None
+    model: LocateModel | None = None
+    bounds: ErrorBounds | None = None
+
+    @property
+    def locate_error_bound_m(self) -> float:
+        """The stated worst-case error [m] of the coin estimate (before the settling)."""
+        return self.bounds.worst_m if self.bounds is not None else self.locator.worst_error_m
 
 
 #: coins drawn from the prior to tabulate the density of the first detection along the path
@@ -76,9 +88,15 @@ def area_density(geometry: DetectionGeometry, pc: PathConfig) -> Density:
 
 @functools.lru_cache(maxsize=8)
 def _plan_area(
-    pc: PathConfig, rc: ReturnConfig, sensing_radius_m: float, offset_m: float
+    pc: PathConfig,
+    rc: ReturnConfig,
+    sensing_radius_m: float,
+    offset_m: float,
+    hysteresis_m: float,
+    period_s: float,
+    reaction_s: float,
 ) -> AreaPlan:
-    path = path_from_config(pc, sensing_radius_m)
+    path = path_from_config(pc, sensing_radius_m, hysteresis_m)
     if not isinstance(path, RasterPath):
         raise TrialError(
             f'path.kind {pc.kind!r}: a coin anywhere in an area needs path.kind = "raster"'
@@ -97,13 +115,51 @@ def _plan_area(
     straight = StraightReturn(rc.speed_mps, rc.accel_mps2, rc.jerk_mps3)
     ap = AreaPlan(path, dens, limit, profile, ret, straight, locator, geometry)
     coins = random_coins_m(pc.raster_origin_m, pc.raster_size_m, ENVELOPE_SAMPLES, DENSITY_SEED)
-    corners = [
-        (x, y)
-        for x in (pc.raster_origin_m[0], pc.raster_origin_m[0] + pc.raster_size_m[0])
-        for y in (pc.raster_origin_m[1], pc.raster_origin_m[1] + pc.raster_size_m[1])
-    ]
-    box, runout = return_envelope_m(ap, np.array(coins + corners))
-    return AreaPlan(path, dens, limit, profile, ret, straight, locator, geometry, runout, box)
+    coins += rectangle_test_coins_m(pc.raster_origin_m, pc.raster_size_m)
+    if pc.raster_locate == "chord":
+        try:
+            chord = ChordLocator(
+                path, sensing_radius_m, hysteresis_m, pc.raster_origin_m, pc.raster_size_m
+            )
+        except PlanningError as exc:
+            raise TrialError(f"cannot plan the raster trial: {exc}") from None
+        model = LocateModel(path, chord, straight, period_s, reaction_s, geometry)
+        bounds = error_bounds_m(
+            sensing_radius_m,
+            hysteresis_m,
+            path.spacing_m,
+            profile.peak_speed_mps * period_s / 2.0,
+            chord.settings.cross_speed_mps * period_s / 2.0,
+        )
+        ap = replace(ap, chord=chord, model=model, bounds=bounds)
+        box, runout = chord_envelope_m(ap, coins)
+    else:
+        box, runout = return_envelope_m(ap, np.array(coins))
+    return replace(ap, runout_m=runout, motion_box_m=box)
+
+
+def rectangle_test_coins_m(
+    origin_m: tuple[float, float], size_m: tuple[float, float]
+) -> list[tuple[float, float]]:
+    """The rectangle's corners and edge midpoints [m]: coins the envelope always tries."""
+    (x0, y0), (w, h) = origin_m, size_m
+    return [(x0 + fx * w, y0 + fy * h) for fx in (0.0, 0.5, 1.0) for fy in (0.0, 0.5, 1.0)]
+
+
+def chord_envelope_m(
+    ap: AreaPlan, coins_m: list[tuple[float, float]]
+) -> tuple[tuple[float, float, float, float], float]:
+    """(box of the path and every move after a chord, its largest excursion past the path's
+    box) [m] over the predicted trials of coins_m (the chord's returns and cross moves)."""
+    assert ap.model is not None
+    pts = ap.path.points_m(max(201, math.ceil(ap.path.length_m / BOX_POINT_SPACING_M) + 1))
+    x0, y0 = float(pts[:, 0].min()), float(pts[:, 1].min())
+    x1, y1 = float(pts[:, 0].max()), float(pts[:, 1].max())
+    box = [x0, y0, x1, y1]
+    for c in coins_m:
+        ap.model.predict(ap.profile, c, box)
+    runout = max(x0 - box[0], y0 - box[1], box[2] - x1, box[3] - y1, 0.0)
+    return (box[0], box[1], box[2], box[3]), runout
 
 
 #: coins (and the rectangle's corners) whose detection points the return-envelope check
@@ -158,12 +214,46 @@ def return_envelope_m(
 
 def plan_area(cfg: SeekerConfig) -> AreaPlan:
     """The raster, its optimal profile and coin estimator for the configuration (cached)."""
-    return _plan_area(cfg.path, cfg.ret, cfg.sensor.sensing_radius_m, cfg.control.detect_offset_m)
+    return _plan_area(
+        cfg.path,
+        cfg.ret,
+        cfg.sensor.sensing_radius_m,
+        cfg.control.detect_offset_m,
+        cfg.sensor.hysteresis_m,
+        cfg.control.period_ns / 1e9,
+        detect_latency_s(cfg),
+    )
+
+
+#: coins (seeded, uniform over the rectangle) of an area plan's expected time
+EXPECTED_COINS = 400
+EXPECTED_SEED = 0
+
+
+def expected_time_s(
+    ap: AreaPlan,
+    origin_m: tuple[float, float],
+    size_m: tuple[float, float],
+    profile: Profile | None = None,
+    coins: int = EXPECTED_COINS,
+    seed: int = EXPECTED_SEED,
+) -> float:
+    """The area plan's expected total time [s]: the mean of :func:`predicted_times_s` (the
+    search, the localisation and the return, as the controller runs them) over ``coins``
+    seeded coins uniform over the rectangle; ``profile``: another search profile on the same
+    plan (the naive one). The one number seeker plan, campaign and report say."""
+    pl = ap if profile is None else replace(ap, profile=profile)
+    sample = random_coins_m(origin_m, size_m, coins, seed)
+    return float(np.mean([predicted_times_s(pl, c)[2] for c in sample]))
 
 
 def predicted_times_s(ap: AreaPlan, coin_xy_m: tuple[float, float]) -> tuple[float, float, float]:
     """(detection arc length [m], detection time [s], total time [s]) for the coin at
-    coin_xy_m with the straight return to the locator's estimate; NaNs when never detected."""
+    coin_xy_m: with the chord, the manoeuvre of :class:`planner.chord_locate.LocateModel`;
+    else the straight return to the first-edge locator's estimate; NaNs when never detected."""
+    if ap.model is not None:
+        pr = ap.model.predict(ap.profile, coin_xy_m)
+        return pr.s_on_m, pr.t_on_s, pr.total_s
     s_det = ap.geometry.first_detection_m(coin_xy_m)
     if not math.isfinite(s_det):
         return math.nan, math.nan, math.nan
@@ -277,4 +367,5 @@ def prepare_area_trial(
         straight=ap.straight,
         search=ap,
         motion_box_m=ap.motion_box_m,
+        chord=ap.chord,
     )

@@ -18,18 +18,26 @@ The phases (:class:`LoopPhase`) and their transitions (:data:`TRANSITIONS`, the 
 docs/ARCHITECTURE.md has it as a table)::
 
     HANDOVER  feedback -> SEARCH; fault -> STOP
-    SEARCH    detected -> RETURN; at target (end of the search) -> SETTLE; fault -> BRAKE
+    SEARCH    detected -> RETURN; chord open -> LOCATE; at target (end of the search) ->
+              SETTLE; fault -> BRAKE
+    LOCATE    located -> RETURN; side unknown -> CROSS; fault -> BRAKE
+    CROSS     located -> RETURN; fault -> BRAKE
     RETURN    at target -> SETTLE; fault -> BRAKE
     SETTLE    settled -> STOP; fault -> BRAKE
     BRAKE     settled or brake over -> STOP
     any       hard fault (or any fault when nothing can brake) -> STOP
 
 HANDOVER (from bring-up): zero torque and no trial clock until both drives have reported
-once. SEARCH follows the search profile and turns a rising edge into a coin estimate.
-RETURN streams the return to the estimate. SETTLE holds until at rest: over the coin
-(sensor on) -> COMPLETED_FOUND, else NOT_FOUND; a dry run (:mod:`control.actuator`) ->
-DRY_RUN. BRAKE is a controlled stop (the reference
-brakes to rest). STOP ends the loop. Within one cycle the phase's own event comes first,
+once. SEARCH follows the search profile and turns a rising edge into a coin estimate (a
+line search), or, in an area search that locates by the chord (a ChordLocator), opens the
+chord: LOCATE stays on the search profile to the falling edge, then fixes the coin from both
+edges (planner.chord_locate) and either returns to it or, when either side of the pass is
+possible, runs CROSS: one short move across the pass whose first edge gives the coordinate
+across (the approach's edges do not count; a cross line without an edge returns to the
+better candidate). RETURN streams the return to the estimate. SETTLE holds until at rest:
+over the coin (sensor on) -> COMPLETED_FOUND, else NOT_FOUND; a dry run
+(:mod:`control.actuator`) -> DRY_RUN. BRAKE is a controlled stop (the reference brakes to
+rest). STOP ends the loop. Within one cycle the phase's own event comes first,
 then faults, then at rest.
 
 Nothing in the cycle raises or formats text: faults latch a :class:`~control.safety.StopReason`
@@ -59,11 +67,12 @@ from control.pacing import Pacing, RealtimeContext, wait_for_deadline
 from control.reference import Phase, ReferenceStreamer
 from control.safety import SafetyMonitor, StopReason
 from control.settle import SettleWindow
-from control.telemetry import CycleRecord, LogLevel, NullSink, TelemetrySink
+from control.telemetry import CycleRecord, LocateRecord, LogLevel, NullSink, TelemetrySink
 from drivers.config import SeekerConfig
 from drivers.link import link_failure
 from drivers.robot import Robot
 from drivers.units import DriveUnits
+from planner.chord_locate import ChordFix, ChordLocator, LocateStep
 
 __all__ = [
     "DRY_RUN_NOTE",
@@ -105,6 +114,8 @@ class LoopPhase(Enum):
 
     HANDOVER = "handover"  #: from bring-up: zero torque until both drives have reported
     SEARCH = "search"  #: following the search profile, watching for the rising edge
+    LOCATE = "locate"  #: area search: on along the search to the falling edge (the chord)
+    CROSS = "cross"  #: area search: the short move across the pass (side of the chord)
     RETURN = "return"  #: streaming the return to the coin estimate
     SETTLE = "settle"  #: holding at the end of the return or the search until at rest
     BRAKE = "brake"  #: a controlled stop: braking to rest
@@ -116,6 +127,9 @@ class Event(Enum):
 
     FEEDBACK = "feedback"  #: both drives have reported once
     DETECTED = "detected"  #: a rising edge during the search gave a coin estimate
+    CHORD_OPEN = "chord open"  #: a rising edge of an area search that locates by the chord
+    LOCATED = "located"  #: the edges fixed the coin: the return to the estimate began
+    SIDE_UNKNOWN = "side unknown"  #: the chord left both sides of the pass possible
     AT_TARGET = "at target"  #: the reference came to rest (end of search or return)
     SETTLED = "settled"  #: the arm is at rest (SettleWindow)
     BRAKE_OVER = "brake over"  #: control.max_brake_s elapsed while braking
@@ -130,9 +144,17 @@ TRANSITIONS: dict[tuple[LoopPhase, Event], LoopPhase] = {
     (_P.HANDOVER, _E.FAULT): _P.STOP,
     (_P.HANDOVER, _E.HARD_FAULT): _P.STOP,
     (_P.SEARCH, _E.DETECTED): _P.RETURN,
+    (_P.SEARCH, _E.CHORD_OPEN): _P.LOCATE,
     (_P.SEARCH, _E.AT_TARGET): _P.SETTLE,
     (_P.SEARCH, _E.FAULT): _P.BRAKE,
     (_P.SEARCH, _E.HARD_FAULT): _P.STOP,
+    (_P.LOCATE, _E.LOCATED): _P.RETURN,
+    (_P.LOCATE, _E.SIDE_UNKNOWN): _P.CROSS,
+    (_P.LOCATE, _E.FAULT): _P.BRAKE,
+    (_P.LOCATE, _E.HARD_FAULT): _P.STOP,
+    (_P.CROSS, _E.LOCATED): _P.RETURN,
+    (_P.CROSS, _E.FAULT): _P.BRAKE,
+    (_P.CROSS, _E.HARD_FAULT): _P.STOP,
     (_P.RETURN, _E.AT_TARGET): _P.SETTLE,
     (_P.RETURN, _E.FAULT): _P.BRAKE,
     (_P.RETURN, _E.HARD_FAULT): _P.STOP,
@@ -213,6 +235,8 @@ class ControlLoop:
         pacing: REALTIME or LOCKSTEP.
         actuator: what the torques do (:mod:`control.actuator`): the real drives (default),
             or a dry run that sends zero torque and records what it would have commanded.
+        chord: an area search's chord locator (planner.chord_locate): a rising edge opens
+            LOCATE instead of the return (needs the reference's straight streamer).
     """
 
     def __init__(
@@ -226,8 +250,11 @@ class ControlLoop:
         sink: TelemetrySink | None = None,
         pacing: Pacing = Pacing.LOCKSTEP,
         actuator: Actuator | None = None,
+        chord: ChordLocator | None = None,
     ) -> None:
         self.cfg = cfg
+        #: an area search that locates the coin by the chord (LOCATE, CROSS), else None
+        self.chord = chord
         self.robot = robot
         self.bus = bus
         self.reference = reference
@@ -298,6 +325,11 @@ class ControlLoop:
         self._brake_end = 0
         self._false_detection = False
         self._t_start_ns = 0
+        #: the chord (LOCATE/CROSS): rising edge (s [m], x, y [m]), falling edge (x, y), fix
+        self._s_on = 0.0
+        self._p_on = (0.0, 0.0)
+        self._fix: ChordFix | None = None
+        self._xy = np.zeros(2)
 
     @property
     def sensor_on(self) -> bool:
@@ -426,7 +458,8 @@ class ControlLoop:
         if new is LoopPhase.SEARCH:
             self._start_cycle = cycle
         elif new is LoopPhase.RETURN:
-            self._detect_cycle = cycle
+            if self._detect_cycle < 0:  # an area search's chord opened at its rising edge
+                self._detect_cycle = cycle
             self.sink.segments(ts_ns, Phase.RETURN.value, [])
         elif new is LoopPhase.BRAKE:
             self.reference.brake(self._brake_accel, self._brake_jerk)
@@ -457,6 +490,10 @@ class ControlLoop:
         phase = self.phase
         if phase is LoopPhase.SEARCH:
             self._search(cycle, ts_ns, ref_phase)
+        elif phase is LoopPhase.LOCATE:
+            self._locate(cycle, ts_ns, ref_phase)
+        elif phase is LoopPhase.CROSS:
+            self._cross(cycle, ts_ns, ref_phase)
         elif phase is LoopPhase.RETURN and ref_phase is Phase.HOLD:
             self._move(Event.AT_TARGET, cycle, ts_ns)
         self.fb.edge_pending = self.fb.fall_pending = False  # edges count in the search only
@@ -490,8 +527,102 @@ class ControlLoop:
                 # the coin lies on the search interval, which starts at s = 0
                 if self.reference.detect(max(estimate, 0.0) - offset):
                     self._move(Event.DETECTED, cycle, ts_ns)
+        elif fb.edge_pending and self.chord is not None:
+            self._s_on = self._edge_s(fb.edge_sync)
+            self._p_on = self._edge_xy(fb.edge_sync)
+            self._detect_cycle = cycle
+            self._move(Event.CHORD_OPEN, cycle, ts_ns)
         elif fb.edge_pending and self.reference.detect(self._edge_s(fb.edge_sync)):
             self._move(Event.DETECTED, cycle, ts_ns)
+
+    def _locate(self, cycle: int, ts_ns: int, ref_phase: Phase) -> None:
+        """LOCATE: on along the search profile to the falling edge; then the fix from both
+        edges (at the end of the search without one: the fix from where it ended) and the
+        return to it, or the cross move when either side of the pass is possible."""
+        chord = self.chord
+        if chord is None:
+            return
+        fb = self.fb
+        if fb.fall_pending:
+            p_off = self._edge_xy(fb.fall_sync)
+        elif ref_phase is Phase.HOLD:
+            p_off = (float(self.ct.tool_x_m), float(self.ct.tool_y_m))
+        else:
+            return
+        fix = chord.resolve(self._s_on, self._p_on, p_off)
+        self._fix = fix
+        self.sink.locate(ts_ns, self._locate_record(fix, fix.step.value))
+        if fix.step is LocateStep.CROSS and self.reference.start_cross(
+            fix.cross_start_m, fix.cross_velocity_mps, fix.cross_end_m
+        ):
+            self._move(Event.SIDE_UNKNOWN, cycle, ts_ns)
+        else:
+            self._return_to(fix.estimate_m, cycle, ts_ns)
+
+    def _cross(self, cycle: int, ts_ns: int, ref_phase: Phase) -> None:
+        """CROSS: the first edge on the cross line gives the coordinate across the pass (the
+        approach's edges do not count); a line that ends without an edge returns to the fix's
+        better candidate."""
+        fix = self._fix
+        ref = self.reference
+        if fix is None:
+            return
+        fb = self.fb
+        if ref.cross_line_active and (fb.edge_pending or fb.fall_pending):
+            rising = fb.edge_pending
+            p_edge = self._edge_xy(fb.edge_sync if rising else fb.fall_sync)
+            chord = self.chord
+            assert chord is not None
+            est = fix.cross_estimate_m(p_edge, rising, chord.r_m, chord.h_m)
+            self.sink.locate(ts_ns, self._locate_record(fix, "crossed", est, p_edge, rising))
+            self._return_to(est, cycle, ts_ns)
+        elif ref_phase is Phase.HOLD:
+            self.sink.event(
+                ts_ns, LogLevel.WARNING, "cross move: no edge on the line; the better candidate"
+            )
+            self._return_to(fix.estimate_m, cycle, ts_ns)
+
+    def _return_to(self, est: tuple[float, float], cycle: int, ts_ns: int) -> None:
+        ref = self.reference
+        if ref.return_to(est[0], est[1]):
+            ref.coin_estimate_xy_m[0], ref.coin_estimate_xy_m[1] = est
+            self._move(Event.LOCATED, cycle, ts_ns)
+
+    def _locate_record(
+        self,
+        fix: ChordFix,
+        step: str,
+        estimate: tuple[float, float] | None = None,
+        cross_edge: tuple[float, float] | None = None,
+        cross_rising: bool = False,
+    ) -> LocateRecord:
+        return LocateRecord(
+            step,
+            fix.rising_m,
+            fix.falling_m,
+            fix.candidates_m,
+            fix.feasible,
+            fix.estimate_m if estimate is None else estimate,
+            fix.offset_m,
+            fix.chord_m,
+            fix.cross_start_m,
+            fix.cross_end_m,
+            cross_edge,
+            cross_rising,
+        )
+
+    def _edge_xy(self, edge_sync: int) -> tuple[float, float]:
+        """The tool's position (x, y) [m] at an edge paired with motion sample ``edge_sync``:
+        the measured position taken back by the lag (as :meth:`_edge_s`) along the
+        reference's task-space velocity and acceleration."""
+        fb = self.fb
+        ref = self.reference
+        xm, ym = self.robot.tool_position((fb.q_rad[0], fb.q_rad[1]))
+        lag_s = max(fb.sample_sync[0] - edge_sync, 0) * self.period_s + self._edge_lag_s
+        vx, vy = float(ref.v_mps[0]), float(ref.v_mps[1])
+        ax, ay = float(ref.a_mps2[0]), float(ref.a_mps2[1])
+        half = 0.5 * lag_s * lag_s
+        return float(xm) - vx * lag_s + ax * half, float(ym) - vy * lag_s + ay * half
 
     def _edge_s(self, edge_sync: int) -> float:
         """The tool's path coordinate [m] at an edge paired with motion sample ``edge_sync``.

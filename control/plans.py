@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 from drivers.config import PathConfig, SeekerConfig
 from drivers.errors import ConfigError, TrialError
+from planner.chord_locate import locate_extensions_m
 from planner.errors import PlanningError
 from planner.paths import LinePath, Path, fillet_polyline, raster
 from planner.policies import Policy, parse_policy, plan
@@ -35,27 +36,48 @@ RUNOUT_SAMPLES = 101
 TRIAL_PATHS = ("line", "raster")
 
 
-def path_from_config(cfg: SeekerConfig | PathConfig, sensing_radius_m: float | None = None) -> Path:
+def path_from_config(
+    cfg: SeekerConfig | PathConfig,
+    sensing_radius_m: float | None = None,
+    hysteresis_m: float | None = None,
+) -> Path:
     """The planner path of the configuration.
 
     kind "line": path.start_m → path.end_m; "raster": passes over path.raster_origin_m +
     raster_size_m, extended path.raster_lead_in_m below it, spacing path.raster_spacing_m
-    (0: from the sensing radius, sensor.sensing_radius_m of ``cfg``); "polyline":
-    path.polyline_m with path.fillet_radius_m. A bare PathConfig of a raster needs
-    ``sensing_radius_m``.
+    (0: from the sensing radius, sensor.sensing_radius_m of ``cfg``), and with
+    path.raster_locate = "chord" its first pass started and its last pass ended beyond the
+    rectangle (planner.chord_locate.locate_extensions_m: sensor.hysteresis_m too);
+    "polyline": path.polyline_m with path.fillet_radius_m. A bare PathConfig of a raster
+    needs ``sensing_radius_m`` (and for the chord ``hysteresis_m``).
     """
     p = cfg.path if isinstance(cfg, SeekerConfig) else cfg
-    if isinstance(cfg, SeekerConfig) and sensing_radius_m is None:
-        sensing_radius_m = cfg.sensor.sensing_radius_m
+    if isinstance(cfg, SeekerConfig):
+        if sensing_radius_m is None:
+            sensing_radius_m = cfg.sensor.sensing_radius_m
+        if hysteresis_m is None:
+            hysteresis_m = cfg.sensor.hysteresis_m
     try:
         if p.kind == "line":
             return LinePath(p.start_m, p.end_m)
         if p.kind == "raster":
             if sensing_radius_m is None:
                 raise ConfigError("sensor.sensing_radius_m", None, "needed to plan a raster")
+            head = tail = 0.0
+            if p.raster_locate == "chord":
+                if hysteresis_m is None:
+                    raise ConfigError("sensor.hysteresis_m", None, "needed to plan the chord")
+                head, tail = locate_extensions_m(sensing_radius_m, hysteresis_m)
             (x0, y0), (w, h) = p.raster_origin_m, p.raster_size_m
             lead = p.raster_lead_in_m
-            return raster((x0, y0 - lead), (w, h + lead), sensing_radius_m, p.raster_spacing_m)
+            return raster(
+                (x0, y0 - lead),
+                (w, h + lead),
+                sensing_radius_m,
+                p.raster_spacing_m,
+                head_m=head,
+                tail_m=tail,
+            )
         if p.kind == "polyline":
             return fillet_polyline(p.polyline_m, p.fillet_radius_m)
     except PlanningError as exc:

@@ -32,6 +32,7 @@ class Phase(Enum):
     """Phases of the reference."""
 
     SEARCH = "search"  #: following the search profile
+    CROSS = "cross"  #: the short move across the pass that locates the coin (area search)
     RETURN = "return"  #: jerk-limited return to the estimated coin
     BRAKE = "brake"  #: a controlled stop: jerk-limited braking to rest where it can
     HOLD = "hold"  #: at rest at the end of the return, the search profile or a brake
@@ -106,6 +107,10 @@ class ReferenceStreamer:
         #: True while (and after) the return runs straight in task space
         self.straight_active = False
         self._goal = np.zeros(2)
+        #: the cross move (CROSS): its line's end [m], and whether the line is running (its
+        #: approach, the first stage, is not)
+        self._cross_end = (0.0, 0.0)
+        self.cross_line_active = False
 
     @property
     def t_s(self) -> float:
@@ -130,6 +135,9 @@ class ReferenceStreamer:
         elif self.straight_active:
             if self.phase is not Phase.HOLD and self.straight is not None:
                 if self.straight.step(self.x_m, self.v_mps, self.a_mps2):
+                    if self.phase is Phase.CROSS and not self.cross_line_active:
+                        self._start_cross_line()
+                        return self.phase
                     self.returned = self.phase is Phase.RETURN
                     self.phase = Phase.HOLD
             else:
@@ -172,6 +180,60 @@ class ReferenceStreamer:
         else:
             self.path.eval(target, self.coin_estimate_xy_m, self._t, self._k)
             self.returner.start(float(sva[0]), float(sva[1]), float(sva[2]), target)
+        self.phase = Phase.RETURN
+        return True
+
+    def start_cross(
+        self,
+        start_m: tuple[float, float],
+        velocity_mps: tuple[float, float],
+        end_m: tuple[float, float],
+    ) -> bool:
+        """The cross move: a jerk-limited approach from the current reference state to
+        ``start_m``, reached at ``velocity_mps`` (and no acceleration), then the straight
+        line on to rest at ``end_m`` [m] (``cross_line_active`` while it runs). False (and
+        nothing done) without a straight streamer or outside SEARCH."""
+        if self.straight is None or self.phase is not Phase.SEARCH:
+            return False
+        self._cross_end = end_m
+        self.cross_line_active = False
+        self.straight.start(
+            (float(self.x_m[0]), float(self.x_m[1])),
+            (float(self.v_mps[0]), float(self.v_mps[1])),
+            (float(self.a_mps2[0]), float(self.a_mps2[1])),
+            start_m,
+            velocity_mps,
+        )
+        self.straight_active = True
+        self.search_finished = False
+        self.phase = Phase.CROSS
+        return True
+
+    def _start_cross_line(self) -> None:
+        """The approach has ended at the line's start: on along the line to its end (the
+        move starts on the line, moving along it, so it stays on the line)."""
+        assert self.straight is not None
+        self.cross_line_active = True
+        self.straight.start(
+            (float(self.x_m[0]), float(self.x_m[1])),
+            (float(self.v_mps[0]), float(self.v_mps[1])),
+            (0.0, 0.0),
+            self._cross_end,
+        )
+
+    def return_to(self, goal_x_m: float, goal_y_m: float) -> bool:
+        """The straight jerk-limited return from the current reference state to rest at
+        (goal_x_m, goal_y_m) [m] (after the chord or the cross move of an area search).
+        False (and nothing done) without a straight streamer or once returning."""
+        if self.straight is None or self.phase not in (Phase.SEARCH, Phase.CROSS, Phase.HOLD):
+            return False
+        self.handover_sva = (float(self.sva[0]), float(self.sva[1]), float(self.sva[2]))
+        goal = self._goal
+        goal[0] = goal_x_m
+        goal[1] = goal_y_m
+        self._start_straight(goal)
+        self.cross_line_active = False
+        self.search_finished = False
         self.phase = Phase.RETURN
         return True
 

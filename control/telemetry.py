@@ -55,6 +55,30 @@ class CycleRecord(NamedTuple):
     phase: str
 
 
+XY = tuple[float, float]
+
+
+class LocateRecord(NamedTuple):
+    """An area search's localisation (planner.chord_locate), once at the chord's fix and
+    once after the cross move's edge: positions (x, y) [m] in the base frame."""
+
+    #: "return" (the fix is final), "cross" (the cross move follows), "crossed" (its edge)
+    step: str
+    rising_m: XY
+    falling_m: XY
+    candidates_m: tuple[XY, XY]
+    feasible: tuple[bool, bool]
+    estimate_m: XY
+    #: the coin's distance from the chord's line and the chord's length [m]
+    offset_m: float
+    chord_m: float
+    cross_start_m: XY
+    cross_end_m: XY
+    #: the cross line's first edge (None before it) and whether it was a rising one
+    cross_edge_m: XY | None
+    cross_rising: bool
+
+
 class TelemetrySink(Protocol):
     """Receiver of the controller's telemetry. Methods are called from the cycle: O(1), no I/O."""
 
@@ -72,6 +96,9 @@ class TelemetrySink(Protocol):
 
     def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
         """A rising or falling edge of the proximity sensor."""
+
+    def locate(self, ts_ns: int, rec: LocateRecord) -> None:
+        """An area search's edges, chord and estimate (LOCATE/CROSS)."""
 
     def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
         """A bring-up step, a state change, a fault or a stop, in one human-readable line."""
@@ -93,6 +120,9 @@ class NullSink:
         return None
 
     def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
+        return None
+
+    def locate(self, ts_ns: int, rec: LocateRecord) -> None:
         return None
 
     def event(self, ts_ns: int, level: LogLevel, text: str) -> None:

@@ -41,6 +41,7 @@ from control.telemetry import LogLevel, NullSink, TelemetrySink
 from drivers.config import SeekerConfig
 from drivers.errors import TrialError
 from drivers.robot import Robot
+from planner.chord_locate import ChordLocator
 from planner.cost import total_time_s
 from planner.errors import PlanningError
 from planner.localize import CoinLocator
@@ -100,6 +101,8 @@ class TrialPlan:
     #: box (x_min, y_min, x_max, y_max) [m] of everything planned: the path and, for an
     #: area plan, every possible return; the workspace limit is this plus the margin
     motion_box_m: tuple[float, float, float, float] | None = None
+    #: an area search that locates the coin by the chord (control.loop LOCATE, CROSS)
+    chord: ChordLocator | None = None
 
     @property
     def is_area(self) -> bool:
@@ -265,7 +268,7 @@ def build_loop(
         period_s,
         cfg.control.detect_offset_m,
         straight=StraightStreamer(tp.straight, period_s) if tp.straight is not None else None,
-        locator=tp.locator,
+        locator=tp.locator if tp.chord is None else None,
         chooser=tp.chooser,
     )
     ct = ComputedTorque(
@@ -277,7 +280,7 @@ def build_loop(
         robot.coulomb_smoothing_rad_s,
     )
     safety = SafetyMonitor(SafetyLimits.from_config(cfg, tp.workspace_box_m()))
-    return ControlLoop(cfg, robot, bus, reference, ct, safety, sink, pacing, actuator)
+    return ControlLoop(cfg, robot, bus, reference, ct, safety, sink, pacing, actuator, tp.chord)
 
 
 def run_controller(

@@ -64,14 +64,23 @@ class StraightReturn:
         v_mps: tuple[float, float],
         a_mps2: tuple[float, float],
         target_m: tuple[float, float],
+        target_v_mps: tuple[float, float] | None = None,
     ) -> Trajectory:
-        """The Ruckig trajectory from the task-space state to rest at target_m (shared object)."""
+        """The Ruckig trajectory from the task-space state to rest at target_m (or through it
+        at target_v_mps [m/s]) (shared object: copy what you keep)."""
         result = calculate_move(
-            self._otg, self._inp, self._traj, list(p_m), list(v_mps), list(a_mps2), list(target_m)
+            self._otg,
+            self._inp,
+            self._traj,
+            list(p_m),
+            list(v_mps),
+            list(a_mps2),
+            list(target_m),
+            list(target_v_mps) if target_v_mps is not None else None,
         )
         if result not in PLANNED:
             raise PlanningError(
-                f"Ruckig cannot plan the straight return from {p_m} m at {v_mps} m/s to "
+                f"Ruckig cannot plan the straight move from {p_m} m at {v_mps} m/s to "
                 f"{target_m} m ({result}); check the state is finite"
             )
         return self._traj
@@ -168,9 +177,17 @@ class StraightStreamer(OnlineMove):
         v_mps: tuple[float, float],
         a_mps2: tuple[float, float],
         target_m: tuple[float, float],
+        target_v_mps: tuple[float, float] | None = None,
     ) -> None:
-        """Plan the move from the task-space state (x, y pairs) to rest at target_m [m]."""
-        self._plan(list(p_m), list(v_mps), list(a_mps2), list(target_m))
+        """Plan the move from the task-space state (x, y pairs) to rest at target_m [m] (or
+        through it at target_v_mps [m/s])."""
+        self._plan(
+            list(p_m),
+            list(v_mps),
+            list(a_mps2),
+            list(target_m),
+            list(target_v_mps) if target_v_mps is not None else None,
+        )
 
     def step(self, out_p: FloatArray, out_v: FloatArray, out_a: FloatArray) -> bool:
         """Write position, velocity, acceleration (x, y) one period later; True at the end."""

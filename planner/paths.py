@@ -272,18 +272,36 @@ class RasterPath(PiecewisePath):
     −x, joined by semicircular switch-backs of radius d/2 outside the rectangle. Every point
     of the rectangle lies within d/2 of a pass, so a sensor of radius r misses none when
     d <= 2r: :func:`raster` chooses n from the sensing radius that way.
+
+    head_m/tail_m [m] extend the first pass before the rectangle and the last pass beyond
+    it (straight on): a search that localises the coin from both edges of its chord needs
+    the first rising edge after the start (no coin under the sensor at s = 0) and the last
+    falling edge before the end. ``pass_intervals_m`` are the passes' spans over the
+    rectangle (without the extensions, which carry no target density).
     """
 
-    def __init__(self, origin_m: Sequence[float], size_m: Sequence[float], passes: int) -> None:
+    def __init__(
+        self,
+        origin_m: Sequence[float],
+        size_m: Sequence[float],
+        passes: int,
+        head_m: float = 0.0,
+        tail_m: float = 0.0,
+    ) -> None:
         self.origin_m = _point(origin_m, "raster origin")
         w, hgt = _point(size_m, "raster size")
         if not (w > 0 and hgt > 0):
             raise PlanningError(f"raster size {tuple(size_m)} m must be positive width and height")
         if not (isinstance(passes, int) and passes >= 1):
             raise PlanningError(f"raster passes {passes!r} must be an integer >= 1")
+        for name, ext in (("head", head_m), ("tail", tail_m)):
+            if not (math.isfinite(ext) and 0.0 <= ext <= 1.0):
+                raise PlanningError(f"raster {name} extension {ext!r} m must be in [0, 1] m")
         self.size_m = (w, hgt)
         self.passes = passes
         self.spacing_m = hgt / passes
+        self.head_m = float(head_m)
+        self.tail_m = float(tail_m)
         x0, y0 = self.origin_m
         d = self.spacing_m
         pieces: list[_Piece] = []
@@ -293,9 +311,14 @@ class RasterPath(PiecewisePath):
             y = y0 + d / 2.0 + k * d
             forward = k % 2 == 0
             a, b = ((x0, y), (x0 + w, y)) if forward else ((x0 + w, y), (x0, y))
+            sign = 1.0 if forward else -1.0
+            pre = self.head_m if k == 0 else 0.0
+            post = self.tail_m if k + 1 == passes else 0.0
+            a = (a[0] - sign * pre, y)
+            b = (b[0] + sign * post, y)
             pieces.append(_LinePiece(a, b))
-            intervals.append((s, s + w))
-            s += w
+            intervals.append((s + pre, s + pre + w))
+            s += pre + w + post
             if k + 1 < passes:
                 center = (b[0], y + d / 2.0)
                 # +x pass turns left (counter-clockwise) around the right end, and vice versa
@@ -337,7 +360,9 @@ class RasterPath(PiecewisePath):
         values: list[float] = []
         u = np.linspace(0.0, w, samples_per_pass)
         offsets = (np.arange(across) + 0.5) / across * d - d / 2.0
-        first = True
+        first = self.head_m <= 0.0
+        if not first:
+            values.append(0.0)  # the head carries no target
         for k, (a, b) in enumerate(self.pass_intervals_m):
             y_c = y0 + d / 2.0 + k * d
             x = x0 + u if k % 2 == 0 else x0 + w - u
@@ -370,7 +395,7 @@ class RasterPath(PiecewisePath):
     def __repr__(self) -> str:
         return (
             f"RasterPath(origin_m={self.origin_m}, size_m={self.size_m}, passes={self.passes}, "
-            f"spacing_m={self.spacing_m:.4g})"
+            f"spacing_m={self.spacing_m:.4g}, head_m={self.head_m:.4g}, tail_m={self.tail_m:.4g})"
         )
 
 
@@ -380,12 +405,14 @@ def raster(
     sensing_radius_m: float,
     spacing_m: float = 0.0,
     coverage: float = 0.9,
+    head_m: float = 0.0,
+    tail_m: float = 0.0,
 ) -> RasterPath:
     """Raster over the rectangle with pass spacing d <= 2·coverage·sensing_radius_m.
 
     spacing_m > 0 asks for that spacing instead (it must still satisfy d <= 2r, else a
     PlanningError says the scan would miss points). The pass count is the smallest that
-    meets the spacing; the actual spacing is H / passes.
+    meets the spacing; the actual spacing is H / passes. head_m/tail_m: see RasterPath.
     """
     if not (math.isfinite(sensing_radius_m) and sensing_radius_m > 0):
         raise PlanningError(f"sensing radius {sensing_radius_m!r} m must be positive, e.g. 0.015")
@@ -400,7 +427,7 @@ def raster(
         )
     _, hgt = _point(size_m, "raster size")
     passes = max(1, math.ceil(hgt / wanted - 1e-9))
-    return RasterPath(origin_m, size_m, passes)
+    return RasterPath(origin_m, size_m, passes, head_m, tail_m)
 
 
 # --------------------------------------------------------------------------- speed limits

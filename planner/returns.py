@@ -230,14 +230,17 @@ def calculate_move(
     v_mps: list[float],
     a_mps2: list[float],
     target_m: list[float],
+    target_v_mps: list[float] | None = None,
 ) -> Result:
     """Plan traj from the state (one value per axis: position [m], velocity [m/s],
-    acceleration [m/s²]) to rest at target_m [m] with inp's limits; an input Ruckig rejects
-    by raising (RuckigError) is Result.ErrorInvalidInput, so this never raises."""
+    acceleration [m/s²]) to rest at target_m [m] (or through it at target_v_mps [m/s], no
+    acceleration) with inp's limits; an input Ruckig rejects by raising (RuckigError) is
+    Result.ErrorInvalidInput, so this never raises."""
     inp.current_position = p_m
     inp.current_velocity = v_mps
     inp.current_acceleration = a_mps2
     inp.target_position = target_m
+    inp.target_velocity = target_v_mps if target_v_mps is not None else [0.0] * len(target_m)
     try:
         return otg.calculate(inp, traj)
     except RuckigError:
@@ -273,12 +276,21 @@ class OnlineMove:
         self.status = StreamStatus.IDLE
 
     def _plan(
-        self, p_m: list[float], v_mps: list[float], a_mps2: list[float], target_m: list[float]
+        self,
+        p_m: list[float],
+        v_mps: list[float],
+        a_mps2: list[float],
+        target_m: list[float],
+        target_v_mps: list[float] | None = None,
     ) -> None:
         ok = all(math.isfinite(x) for x in (*p_m, *v_mps, *a_mps2, *target_m))
+        if ok and target_v_mps is not None:
+            ok = all(math.isfinite(x) for x in target_v_mps)
         if ok:
             self._otg.reset()
-            result = calculate_move(self._otg, self._inp, self._traj, p_m, v_mps, a_mps2, target_m)
+            result = calculate_move(
+                self._otg, self._inp, self._traj, p_m, v_mps, a_mps2, target_m, target_v_mps
+            )
             ok = result in PLANNED
         self.status = StreamStatus.WORKING if ok else StreamStatus.ERROR
         self._done = not ok

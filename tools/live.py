@@ -169,7 +169,7 @@ class SimLiveView:
         self._bus_server = server
         self._cfg = cfg
         self._frames = ArmFrames.from_config(cfg)
-        path = path_from_config(cfg.path, cfg.sensor.sensing_radius_m)
+        path = path_from_config(cfg)
         self._path_points = [(float(x), float(y)) for x, y in path.points_m(201)]
         self.server = LiveServer(address, fx.SIM_TOPICS, name="seeker sim")
         self._period_s = 1.0 / rate_hz

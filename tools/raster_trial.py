@@ -123,7 +123,8 @@ def dispatch(args: Any) -> int | None:
     from control.area_trial import plan_area
 
     ap = plan_area(cfg)  # cached: the plan the trial ran
-    d["locate_error_bound_m"] = ap.locator.worst_error_m
+    d["locate_error_bound_m"] = ap.locate_error_bound_m
+    d["raster_locate"] = cfg.path.raster_locate
     d["raster_passes"] = ap.path.passes
     d["raster_spacing_m"] = ap.path.spacing_m
     if args.json:
@@ -137,6 +138,13 @@ def dispatch(args: Any) -> int | None:
     return result.exit_code
 
 
+#: how an area trial locates the coin (path.raster_locate), in words
+_HOW = {
+    "chord": "the chord (and a cross move when the side is unknown)",
+    "first-edge": "one edge",
+}
+
+
 def _area_text(d: dict[str, Any], coin: tuple[float, float], ap: Any) -> str:
     """The text result of an area trial."""
     err = d["final_error_m"]
@@ -147,7 +155,8 @@ def _area_text(d: dict[str, Any], coin: tuple[float, float], ap: Any) -> str:
         f"{d['predicted_total_time_s']:.4f} s\n"
         f"error    final {'-' if err is None else f'{err * 1000:.2f} mm'}  max tracking "
         f"{d['max_tracking_error_m'] * 1000:.2f} mm\n"
-        f"raster   {ap.path.passes} passes {ap.path.spacing_m * 1000:.2f} mm apart; one edge "
-        f"locates the coin to {ap.locator.worst_error_m * 1000:.2f} mm (worst case); the "
+        f"raster   {ap.path.passes} passes {ap.path.spacing_m * 1000:.2f} mm apart; "
+        f"{_HOW[d['raster_locate']]} locates the coin to {ap.locate_error_bound_m * 1000:.2f} mm "
+        "(worst case); the "
         f"returns reach {ap.runout_m * 1000:.1f} mm past the path"
     )

@@ -38,7 +38,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, Protocol, Self
 
-from control.telemetry import CycleRecord, LogLevel
+from control.telemetry import CycleRecord, LocateRecord, LogLevel
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from planner.paths import Path as PlanPath
@@ -48,6 +48,7 @@ from tools.scene import Message
 from tools.trial_messages import (
     Event,
     Item,
+    Locate,
     Segments,
     SensorEdge,
     Summary,
@@ -123,7 +124,7 @@ def _check_options(
 def _config_path(cfg: SeekerConfig) -> PlanPath:
     from control.trial import path_from_config
 
-    return path_from_config(cfg.path, cfg.sensor.sensing_radius_m)
+    return path_from_config(cfg)
 
 
 class McapRecorder:
@@ -226,6 +227,9 @@ class McapRecorder:
 
     def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
         self._put(SensorEdge(ts_ns, active, device_time_us, s_ref_m))
+
+    def locate(self, ts_ns: int, rec: LocateRecord) -> None:
+        self._put(Locate(ts_ns, rec))
 
     def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
         self._put(Event(ts_ns, level, text))

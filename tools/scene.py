@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from control.telemetry import LocateRecord
 from tools.arm_frames import FRAMES, ArmFrames, Quat, Transform, Vec3
 
 _IDENTITY: Quat = (0.0, 0.0, 0.0, 1.0)
@@ -43,6 +44,8 @@ def _entity(
     frame_locked: bool = False,
     lines: list[Message] | None = None,
     cylinders: list[Message] | None = None,
+    spheres: list[Message] | None = None,
+    metadata: list[Message] | None = None,
 ) -> Message:
     return {
         "timestamp": stamp(ts_ns),
@@ -50,10 +53,10 @@ def _entity(
         "id": entity_id,
         "lifetime": {"sec": 0, "nsec": 0},
         "frame_locked": frame_locked,
-        "metadata": [],
+        "metadata": metadata or [],
         "arrows": [],
         "cubes": [],
-        "spheres": [],
+        "spheres": spheres or [],
         "cylinders": cylinders or [],
         "lines": lines or [],
         "triangles": [],
@@ -134,6 +137,52 @@ def scene_update(
         )
         entities.insert(1, coin)
     return {"deletions": [], "entities": entities}
+
+
+def _sphere(x: float, y: float, diameter_m: float, color: dict[str, float]) -> Message:
+    return {"pose": _pose(x, y, 0.001), "size": _vec((diameter_m,) * 3), "color": color}
+
+
+def locate_scene_update(ts_ns: int, rec: LocateRecord, sensing_radius_m: float) -> Message:
+    """The "locate" entity (base frame): the chord between the rising and falling edge (red
+    and blue dots), the two candidates (white: possible, grey: ruled out), the cross line and
+    its edge when there is one, and the estimate (green), with the numbers as metadata."""
+    z = 0.001
+    red, blue = _color(0.95, 0.2, 0.2, 1.0), _color(0.2, 0.4, 1.0, 1.0)
+    (xa, ya), (xb, yb) = rec.rising_m, rec.falling_m
+    lines = [_line([(xa, ya, z), (xb, yb, z)], 0.0015, _color(1.0, 0.5, 0.0, 1.0))]
+    spheres = [_sphere(xa, ya, 0.003, red), _sphere(xb, yb, 0.003, blue)]
+    for (cx, cy), ok in zip(rec.candidates_m, rec.feasible, strict=True):
+        shade = _color(1.0, 1.0, 1.0, 0.9) if ok else _color(0.5, 0.5, 0.5, 0.5)
+        spheres.append(_sphere(cx, cy, 0.0025, shade))
+    if rec.step != "return":
+        (x0, y0), (x1, y1) = rec.cross_start_m, rec.cross_end_m
+        lines.append(_line([(x0, y0, z), (x1, y1, z)], 0.001, _color(0.8, 0.3, 0.9, 1.0)))
+    if rec.cross_edge_m is not None:
+        ex, ey = rec.cross_edge_m
+        spheres.append(_sphere(ex, ey, 0.003, red if rec.cross_rising else blue))
+    gx, gy = rec.estimate_m
+    spheres.append(_sphere(gx, gy, 0.004, _color(0.1, 0.95, 0.3, 1.0)))
+    meta = {
+        "step": rec.step,
+        "rising_m": f"{xa:.5f},{ya:.5f}",
+        "falling_m": f"{xb:.5f},{yb:.5f}",
+        "chord_m": f"{rec.chord_m:.5f}",
+        "offset_m": f"{rec.offset_m:.5f}",
+        "estimate_m": f"{gx:.5f},{gy:.5f}",
+        "sensing_radius_m": f"{sensing_radius_m:g}",
+    }
+    if rec.cross_edge_m is not None:
+        meta["cross_edge_m"] = f"{rec.cross_edge_m[0]:.5f},{rec.cross_edge_m[1]:.5f}"
+    entity = _entity(
+        ts_ns,
+        FRAMES[0],
+        "locate",
+        lines=lines,
+        spheres=spheres,
+        metadata=[{"key": k, "value": v} for k, v in meta.items()],
+    )
+    return {"deletions": [], "entities": [entity]}
 
 
 def frame_transforms(ts_ns: int, transforms: list[Transform]) -> Message:

@@ -19,12 +19,12 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from control.telemetry import CycleRecord, LogLevel
+from control.telemetry import CycleRecord, LocateRecord, LogLevel
 from drivers.can_errors import split_flags
 from drivers.config import SeekerConfig
 from planner.paths import Path
 from tools.arm_frames import ArmFrames
-from tools.scene import Message, frame_transforms, scene_update, stamp
+from tools.scene import Message, frame_transforms, locate_scene_update, scene_update, stamp
 
 _JSON_BOOL = {False: "false", True: "true"}
 
@@ -59,7 +59,12 @@ class Summary(NamedTuple):
     result: dict[str, object]
 
 
-Item = CycleRecord | CanItem | Segments | SensorEdge | Event | Summary
+class Locate(NamedTuple):
+    ts_ns: int
+    rec: LocateRecord
+
+
+Item = CycleRecord | CanItem | Segments | SensorEdge | Event | Summary | Locate
 
 
 def log_message(ts_ns: int, level: LogLevel, text: str, name: str) -> Message:
@@ -114,6 +119,7 @@ class TrialEncoder:
             SensorEdge: self._edge,
             Event: self._event,
             Summary: self._summary,
+            Locate: self._locate,
         }
 
     def handle(self, item: Item) -> None:
@@ -225,6 +231,11 @@ class TrialEncoder:
             "s_ref_m": float(item.s_ref_m),
         }
         self._emit("/sensor/edges", item.ts_ns, msg)
+
+    def _locate(self, item: Locate) -> None:
+        """The localisation in the 3D scene: an update of the "locate" entity."""
+        msg = locate_scene_update(item.ts_ns, item.rec, self._cfg.sensor.sensing_radius_m)
+        self._emit("/scene", item.ts_ns, msg)
 
     def _event(self, item: Event) -> None:
         self._emit(

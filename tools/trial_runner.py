@@ -35,7 +35,7 @@ import canopen
 from control.actuator import actuator_for
 from control.loop import LoopOutcome, Pacing
 from control.safety import StopReason, judge_final_error
-from control.telemetry import LogLevel, TelemetrySink
+from control.telemetry import LocateRecord, LogLevel, TelemetrySink
 from control.trial import (
     TrialPlan,
     check_coin,
@@ -334,6 +334,10 @@ class TeeSink:
         self.a.sensor_edge(ts_ns, active, device_time_us, s_ref_m)
         self.b.sensor_edge(ts_ns, active, device_time_us, s_ref_m)
 
+    def locate(self, ts_ns: int, rec: LocateRecord) -> None:
+        self.a.locate(ts_ns, rec)
+        self.b.locate(ts_ns, rec)
+
     def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
         self.a.event(ts_ns, level, text)
         self.b.event(ts_ns, level, text)
@@ -365,7 +369,11 @@ def trial_meta(cfg: SeekerConfig, tp: TrialPlan, req: TrialRequest) -> dict[str,
         n = max(101, int(tp.path.length_m / SCENE_POINT_SPACING_M) + 1)
         meta["path_points_m"] = tp.path.points_m(n).tolist()
         meta["path_kind"] = cfg.path.kind
-        meta["locate_error_bound_m"] = tp.locator.worst_error_m if tp.locator else 0.0
+        from control.area_trial import AreaPlan
+
+        if isinstance(tp.search, AreaPlan):
+            meta["locate_error_bound_m"] = tp.search.locate_error_bound_m
+            meta["raster_locate"] = cfg.path.raster_locate
     return meta
 
 

@@ -99,12 +99,14 @@ if TYPE_CHECKING:  # plain str to the type checker (callers pass strings)
     Bitrate = int
     ReturnModel = str
     Pace = str
+    RasterLocate = str
 else:
     PathKind = choice("line", "raster", "polyline")
     Sign = choice(1, -1)
     Bitrate = choice(125_000, 250_000, 500_000, 800_000, 1_000_000)
     ReturnModel = choice("ideal", "ruckig")
     Pace = choice("lockstep", "realtime")
+    RasterLocate = choice("chord", "first-edge")
 
 #: one mapped object (index, subindex, bits), as the rest of the code reads it
 MappingEntry = tuple[int, int, int]
@@ -370,6 +372,12 @@ class PathConfig:
     )
     raster_lead_in_m: NonNegFloat = F(
         0.0, "raster: passes start this far below the rectangle (first edge locates) [m]", le=1
+    )
+    raster_locate: RasterLocate = F(
+        "chord",
+        "raster: how the coin is located after its detection: chord (the rising and falling "
+        "edges along the pass, and one short move across it when the side is unknown) or "
+        "first-edge (the first rising edge alone: needs dense passes)",
     )
     fillet_radius_m: NonNegFloat = F(0.03, "polyline: corner rounding radius [m]", le=1)
     normal_accel_mps2: Float = F(
