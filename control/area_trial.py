@@ -33,6 +33,7 @@ from planner.density import Density
 from planner.errors import PlanningError
 from planner.localize import CoinLocator, DetectionGeometry, rectangle_support
 from planner.optimizer import optimize
+from planner.path_plan import PathPlan
 from planner.path_returns import StraightReturn
 from planner.paths import CurvatureSpeedLimit, RasterPath, speed_limit_mps
 from planner.profiles import Profile
@@ -212,9 +213,12 @@ def return_envelope_m(
     return (bx0, by0, bx1, by1), runout
 
 
-def plan_area(cfg: SeekerConfig) -> AreaPlan:
-    """The raster, its optimal profile and coin estimator for the configuration (cached)."""
-    return _plan_area(
+#: what an area plan depends on (the cache key of the plans of one configuration)
+AreaKey = tuple[PathConfig, ReturnConfig, float, float, float, float, float]
+
+
+def _area_key(cfg: SeekerConfig) -> AreaKey:
+    return (
         cfg.path,
         cfg.ret,
         cfg.sensor.sensing_radius_m,
@@ -223,6 +227,11 @@ def plan_area(cfg: SeekerConfig) -> AreaPlan:
         cfg.control.period_ns / 1e9,
         detect_latency_s(cfg),
     )
+
+
+def plan_area(cfg: SeekerConfig) -> AreaPlan:
+    """The raster, its optimal profile and coin estimator for the configuration (cached)."""
+    return _plan_area(*_area_key(cfg))
 
 
 #: coins (seeded, uniform over the rectangle) of an area plan's expected time
@@ -245,6 +254,51 @@ def expected_time_s(
     pl = ap if profile is None else replace(ap, profile=profile)
     sample = random_coins_m(origin_m, size_m, coins, seed)
     return float(np.mean([predicted_times_s(pl, c)[2] for c in sample]))
+
+
+def naive_profile(ap: AreaPlan, accel_mps2: float, offset_m: float) -> Profile:
+    """The naive baseline of an area plan (issue 7): the straight-line optimum slowed to the
+    path's lowest speed limit everywhere, for the same density and return."""
+    return optimize(
+        ap.path.length_m, accel_mps2, ap.density, ap.speed_limit.min_mps(), ap.returns, offset_m
+    )
+
+
+def area_path_plan(cfg: SeekerConfig) -> PathPlan:
+    """The area plan of the configuration as a :class:`planner.path_plan.PathPlan`: its
+    profile and the naive one, each with :func:`expected_time_s` (the localisation
+    included). What ``seeker plan --path raster``, a raster campaign's summary and
+    ``seeker report`` say (cached: computed once per configuration)."""
+    return _area_path_plan(*_area_key(cfg))
+
+
+@functools.lru_cache(maxsize=8)
+def _area_path_plan(
+    pc: PathConfig,
+    rc: ReturnConfig,
+    sensing_radius_m: float,
+    offset_m: float,
+    hysteresis_m: float,
+    period_s: float,
+    reaction_s: float,
+) -> PathPlan:
+    ap = _plan_area(pc, rc, sensing_radius_m, offset_m, hysteresis_m, period_s, reaction_s)
+    try:
+        naive = naive_profile(ap, pc.accel_mps2, offset_m)
+    except PlanningError as exc:
+        raise TrialError(f"cannot plan the naive raster profile: {exc}") from None
+    return PathPlan(
+        path=ap.path,
+        density=ap.density,
+        speed_limit=ap.speed_limit,
+        profile=ap.profile,
+        expected_time_s=expected_time_s(ap, pc.raster_origin_m, pc.raster_size_m),
+        naive_profile=naive,
+        naive_expected_time_s=expected_time_s(
+            ap, pc.raster_origin_m, pc.raster_size_m, profile=naive
+        ),
+        runout_m=ap.runout_m,
+    )
 
 
 def predicted_times_s(ap: AreaPlan, coin_xy_m: tuple[float, float]) -> tuple[float, float, float]:

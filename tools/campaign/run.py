@@ -386,7 +386,23 @@ def run_campaign(
             outcome.stopped = True
     with _signals_deferred():  # a second Ctrl-C must not cut the summaries short
         outcome.summary = write_summaries(out, plan, cfg)
+    _off_target_failed(out, plan, outcome)
     return outcome
+
+
+#: a trial that came to rest off the coin: kept (it is finished) but counted failed
+OFF_TARGET = "completed_off_target"
+
+
+def _off_target_failed(out: str, plan: CampaignPlan, outcome: CampaignOutcome) -> None:
+    """Every finished trial that ended off the coin (this run's and a resumed run's) is a
+    failure of the campaign, as of the trial (exit 1), with its final error."""
+    listed = {tid for tid, _ in outcome.failed}
+    for spec, res in load_results(out, plan):
+        if res.get("stop_reason") == OFF_TARGET and spec.trial_id not in listed:
+            err = res.get("final_error_m")
+            mm = f"{err * 1000:.2f} mm" if isinstance(err, int | float) else "an unknown distance"
+            outcome.failed.append((spec.trial_id, f"completed off target, {mm} from the coin"))
 
 
 def _prepare_dir(out_dir: str | Path, plan: CampaignPlan) -> str:

@@ -255,14 +255,26 @@ def _run_path(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
             "only; drop --policy or --path"
         )
     normal = args.normal_accel if args.normal_accel is not None else cfg.path.normal_accel_mps2
+    if args.path == "raster":
+        cfg, accel = _area_config(args, cfg, density, normal)
+        ret_name, radius = f"{cfg.ret.model} (the trial's)", cfg.sensor.sensing_radius_m
+    else:
+        ret_name = st.return_name
     path, info = _path_for(args, cfg)
     if density is not None and abs(density.length_m - path.length_m) > 1e-6:
         raise PlanningError(
             f"density file {args.density!r} covers 0..{density.length_m:g} m but the "
             f"{args.path} path is {path.length_m:.6g} m long; give a density over the whole path"
         )
-    extra = _arm_limit(args, cfg, path, accel, info) if args.arm_limits else args.vmax
-    pp = plan_path(path, accel, normal, density, extra, ret, radius)
+    if args.path == "raster":
+        from control.area_trial import area_path_plan
+
+        # the one area plan: what seeker trial, campaign and report run and say
+        pp = area_path_plan(cfg)
+        info["raster_locate"] = cfg.path.raster_locate
+    else:
+        extra = _arm_limit(args, cfg, path, accel, info) if args.arm_limits else args.vmax
+        pp = plan_path(path, accel, normal, density, extra, ret, radius)
     info["min_speed_limit_mps"] = pp.speed_limit.min_mps()
     prof = pp.profile
     result: dict[str, Any] = {
@@ -272,7 +284,7 @@ def _run_path(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
         "length_m": path.length_m,
         "accel_mps2": accel,
         "normal_accel_mps2": normal,
-        "return_model": st.return_name,
+        "return_model": ret_name,
         "sensor_radius_m": radius,
         "vmax_mps": args.vmax,
         "density": args.density or ("area-uniform" if args.path == "raster" else "uniform"),
@@ -296,6 +308,47 @@ def _run_path(args: argparse.Namespace, cfg: Any, density: Any, st: Any) -> int:
     else:
         _print_path(args, st, result, pp, cfg.sensor.sensing_radius_m)
     return 0
+
+
+def _area_config(
+    args: argparse.Namespace, cfg: Any, density: Any, normal: float
+) -> tuple[Any, float]:
+    """--path raster plans the trial's area plan: the configuration (--config, else the
+    built-in one) with --raster-size/--spacing/--accel/--normal-accel applied; (that
+    configuration, its A). Options the area plan takes from elsewhere are refused."""
+    from dataclasses import replace
+
+    from drivers.errors import ConfigError
+
+    for option, value in (
+        ("--density", density),
+        ("--vmax", args.vmax),
+        ("--arm-limits", args.arm_limits or None),
+        ("--return", args.return_model),
+        ("--jerk", args.jerk),
+        ("--sensor-radius", getattr(args, "sensor_radius", None)),
+    ):
+        if value is not None:
+            raise ConfigError(
+                option,
+                value,
+                "not with --path raster: the area search plans what seeker trial runs "
+                "(uniform coin over the rectangle, the trial's return and sensor); set it in "
+                "the --config file",
+            )
+    pc = cfg.path
+    size = args.raster_size if args.raster_size is not None else pc.raster_size_m
+    spacing = args.spacing if args.spacing is not None else pc.raster_spacing_m
+    accel = args.accel if args.accel is not None else pc.accel_mps2
+    rc = replace(
+        pc,
+        kind="raster",
+        raster_size_m=size,
+        raster_spacing_m=spacing,
+        accel_mps2=accel,
+        normal_accel_mps2=normal,
+    )
+    return replace(cfg, path=rc), accel
 
 
 def _path_for(args: argparse.Namespace, cfg: Any) -> tuple[Any, dict[str, Any]]:
@@ -332,8 +385,7 @@ def _path_for(args: argparse.Namespace, cfg: Any) -> tuple[Any, dict[str, Any]]:
             sensing_radius_m=sensing,
             covered=path.covers(sensing),
         )
-        if args.raster_size is None and args.spacing is None:
-            info["trial_return_runout_m"] = _area_runout_m(cfg)
+        info["trial_return_runout_m"] = _area_runout_m(cfg)
     else:
         path = path_from_config(replace(cfg, path=replace(pc, kind="polyline")))
         info.update(points_m=[list(p) for p in pc.polyline_m], fillet_radius_m=pc.fillet_radius_m)
@@ -373,15 +425,25 @@ def _print_path(
     out.write(
         f"optimal search along the {args.path} path ({r['length_m']:.4f} m), "
         f"A = {r['accel_mps2']:g} m/s², normal bound {r['normal_accel_mps2']:g} m/s², return "
-        f"{st.return_name}, sensor radius {r['sensor_radius_m']:g} m\n"
+        f"{r['return_model']}, sensor radius {r['sensor_radius_m']:g} m\n"
     )
-    out.write(f"  {describe_sources(st.sources, args.config, path=True)}\n")
+    if args.path == "raster":
+        from control.area_trial import EXPECTED_COINS
+
+        where = args.config or "the built-in configuration (configs/sim.toml)"
+        out.write(
+            f"  the trial's area plan of {where}: a coin uniform over the rectangle; the "
+            "expected times are the mean of the trial's prediction (search, localisation, "
+            f"return) over {EXPECTED_COINS} seeded coins\n"
+        )
+    else:
+        out.write(f"  {describe_sources(st.sources, args.config, path=True)}\n")
     if args.path == "raster":
         verdict = "every point is covered" if info["covered"] else "POINTS ARE MISSED"
         out.write(
             f"  raster: {info['passes']} passes, spacing {info['spacing_m']:.4f} m "
             f"(sensing radius {sensing:g} m: every point within {info['max_gap_m']:.4f} m "
-            f"of a pass; {verdict})\n"
+            f"of a pass; {verdict}); located by the {info['raster_locate']}\n"
         )
     out.write(f"  lowest speed limit  {info['min_speed_limit_mps']:.4f} m/s\n")
     out.write(f"  expected time       {pp.expected_time_s:.4f} s\n")

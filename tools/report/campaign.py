@@ -348,7 +348,10 @@ def _area_report(
     result = ReportOutcome()
     summary = summarise(rows, plan, cfg)
     cmp = compare_profiles(cfg)
-    result.figures.append(fig4_raster(cfg, cmp, rep / "fig4_raster_profile.png", plan.coins_xy_m))
+    measured = {cfg.path.raster_locate: float(summary["raster"]["mean_total_time_s"])}
+    result.figures.append(
+        fig4_raster(cfg, cmp, rep / "fig4_raster_profile.png", plan.coins_xy_m, measured)
+    )
     result.table_md = area_results_md(summary)
     md = [
         "# Beyond the paper: optimal search over a raster",

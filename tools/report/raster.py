@@ -1,92 +1,101 @@
 """The raster (area search) part of a campaign report: Fig. 4, optimum against naive, trials.
 
-* :func:`compare_profiles`: the optimizer's raster profile against the naive one (the
-  straight-line optimum slowed everywhere to the switch-back limit, issue 7), on expected
-  total time, twice: with the planner's cost model along the path, and as the mean of the
-  controller's own prediction (first detection in the plane, straight return to the coin
-  estimate) over coins uniform in the rectangle (Monte Carlo, seeded).
-* :func:`fig4_raster`: the raster path over the rectangle with the campaign's coins, and the
-  optimal and naive velocity profiles with the speed limit along the path (paper Fig. 4).
-* :func:`summarise_area`: per-trial statistics of a raster campaign (found, final error,
-  measured against predicted total time) plus the comparison.
+* :func:`compare_profiles`: the area plan's profile against the naive one (the straight-line
+  optimum slowed everywhere to the switch-back limit, issue 7), each with the plan's one
+  expected total time (:func:`control.area_trial.expected_time_s`: the trial's prediction,
+  localisation included, over seeded coins uniform in the rectangle; what ``seeker plan
+  --path raster`` says), and the same rectangle located the other way
+  (:func:`counterpart_config`: coverage spacing with the chord against dense spacing with the
+  first edge alone).
+* :func:`fig4_raster`: the raster path over the rectangle with the campaign's coins, the
+  optimal and naive velocity profiles with the speed limit along the path (paper Fig. 4),
+  and the expected and measured total times of both ways to locate the coin.
+* :func:`summarise_area`: per-trial statistics of a raster campaign (found, off target, final
+  errors of every trial that came to rest, measured against predicted total time) plus the
+  comparison.
 * :func:`area_results_md`: the results.md rows.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from control.area_trial import AreaPlan, plan_area, predicted_times_s, random_coins_m
+from control.area_trial import EXPECTED_COINS, area_path_plan, plan_area
 from drivers.config import SeekerConfig
-from planner.cost import expected_time_s
-from planner.optimizer import optimize
+from drivers.errors import TrialError
 from planner.profiles import Profile
 from tools.campaign.stats import mean_sem
 
-#: coins of the Monte Carlo comparison
-MC_COINS = 400
+#: the counterpart on the campaign's rectangle is planned only up to this path length [m]
+#: (a dense raster over a large rectangle is tens of metres: minutes to plan)
+COUNTERPART_MAX_PATH_M = 12.0
 
 
 @dataclass(frozen=True)
 class ProfileComparison:
-    """Optimum against naive on a raster (times in s)."""
+    """Optimum against naive on a raster, and the other way to locate the coin (s)."""
 
     optimal: Profile
     naive: Profile
-    model_optimal_s: float
-    model_naive_s: float
-    mc_optimal_s: float
-    mc_naive_s: float
-    mc_coins: int
+    expected_optimal_s: float
+    expected_naive_s: float
+    coins: int
+    #: the same rectangle located the other way (None: its path is too long to plan here)
+    counterpart_locate: str
+    counterpart_spacing_m: float
+    counterpart_expected_s: float
 
     @property
-    def model_saving(self) -> float:
-        return 1.0 - self.model_optimal_s / self.model_naive_s
-
-    @property
-    def mc_saving(self) -> float:
-        return 1.0 - self.mc_optimal_s / self.mc_naive_s
+    def saving(self) -> float:
+        return 1.0 - self.expected_optimal_s / self.expected_naive_s
 
 
-def naive_profile(ap: AreaPlan, cfg: SeekerConfig) -> Profile:
-    """The straight-line optimum slowed to the path's lowest speed limit everywhere."""
-    return optimize(
-        ap.path.length_m,
-        cfg.path.accel_mps2,
-        ap.density,
-        ap.speed_limit.min_mps(),
-        ap.returns,
-        cfg.control.detect_offset_m,
-    )
-
-
-def _mc_mean_s(ap: AreaPlan, coins: list[tuple[float, float]]) -> float:
-    totals = [predicted_times_s(ap, c)[2] for c in coins]
-    return float(np.mean(totals))
-
-
-def compare_profiles(cfg: SeekerConfig, coins: int = MC_COINS, seed: int = 0) -> ProfileComparison:
-    """Optimum against naive (see the module docstring)."""
-    from dataclasses import replace
-
-    ap = plan_area(cfg)
-    naive = naive_profile(ap, cfg)
-    offset = cfg.control.detect_offset_m
+def counterpart_config(cfg: SeekerConfig) -> SeekerConfig:
+    """The campaign's rectangle located the other way: a chord configuration's counterpart
+    is the dense raster located by its first edge alone (the spacing whose worst-case estimate
+    is within control.found_tolerance_m, 2·tol²/r, at most 2 mm as configs/raster.toml, and a
+    lead-in of r); a first-edge configuration's is coverage spacing located by the chord."""
     pc = cfg.path
-    sample = random_coins_m(pc.raster_origin_m, pc.raster_size_m, coins, seed)
+    r = cfg.sensor.sensing_radius_m
+    if pc.raster_locate == "chord":
+        tol = cfg.control.found_tolerance_m
+        dense = min(0.002, 2.0 * tol * tol / r)
+        other = replace(pc, raster_locate="first-edge", raster_spacing_m=dense, raster_lead_in_m=r)
+    else:
+        other = replace(pc, raster_locate="chord", raster_spacing_m=0.0, raster_lead_in_m=0.0)
+    return replace(cfg, path=other)
+
+
+def _path_length_m(cfg: SeekerConfig) -> float:
+    from control.plans import path_from_config
+
+    return path_from_config(cfg).length_m
+
+
+def compare_profiles(cfg: SeekerConfig) -> ProfileComparison:
+    """Optimum against naive, and the counterpart's expected time (module docstring)."""
+    pp = area_path_plan(cfg)
+    other = counterpart_config(cfg)
+    expected_other = math.nan
+    if _path_length_m(other) <= COUNTERPART_MAX_PATH_M:
+        try:
+            expected_other = area_path_plan(other).expected_time_s
+        except TrialError:
+            expected_other = math.nan
     return ProfileComparison(
-        optimal=ap.profile,
-        naive=naive,
-        model_optimal_s=expected_time_s(ap.profile, ap.density, ap.returns, offset),
-        model_naive_s=expected_time_s(naive, ap.density, ap.returns, offset),
-        mc_optimal_s=_mc_mean_s(ap, sample),
-        mc_naive_s=_mc_mean_s(replace(ap, profile=naive), sample),
-        mc_coins=coins,
+        optimal=pp.profile,
+        naive=pp.naive_profile,
+        expected_optimal_s=pp.expected_time_s,
+        expected_naive_s=pp.naive_expected_time_s,
+        coins=EXPECTED_COINS,
+        counterpart_locate=other.path.raster_locate,
+        counterpart_spacing_m=other.path.raster_spacing_m,
+        counterpart_expected_s=expected_other,
     )
 
 
@@ -95,8 +104,12 @@ def fig4_raster(
     cmp: ProfileComparison,
     path: Path,
     coins_xy_m: tuple[tuple[float, float], ...] = (),
+    measured: dict[str, float] | None = None,
 ) -> Path:
-    """Raster path and coins (left), optimal and naive speed along the path (right)."""
+    """Raster path and coins (left), optimal and naive speed along the path (middle), and
+    the expected and measured mean total time of coverage spacing with the chord against
+    dense spacing with the first edge alone (right). ``measured``: locate ("chord",
+    "first-edge") -> measured mean total time [s] (the campaign's own, and a compared one's)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -104,14 +117,16 @@ def fig4_raster(
     from matplotlib.patches import Rectangle
 
     ap = plan_area(cfg)
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(11, 4.2), gridspec_kw={"width_ratios": [1, 1.6]})
+    fig, (ax0, ax1, ax2) = plt.subplots(
+        1, 3, figsize=(15, 4.4), gridspec_kw={"width_ratios": [1, 1.6, 0.8]}
+    )
     pts = ap.path.points_m(max(400, int(ap.path.length_m / 0.001)))
     ax0.plot(pts[:, 0], pts[:, 1], color="0.3", lw=0.7, label="raster path")
     (x0, y0), (w, h) = cfg.path.raster_origin_m, cfg.path.raster_size_m
     ax0.add_patch(Rectangle((x0, y0), w, h, fill=False, ec="tab:orange", lw=1.5, label="coin area"))
     if coins_xy_m:
         c = np.array(coins_xy_m)
-        ax0.plot(c[:, 0], c[:, 1], "o", color="tab:red", ms=4, label="coins")
+        ax0.plot(c[:, 0], c[:, 1], "o", color="tab:red", ms=3, label="coins")
     ax0.set_aspect("equal")
     ax0.set_xlabel("x [m]")
     ax0.set_ylabel("y [m]")
@@ -123,8 +138,8 @@ def fig4_raster(
     s = np.linspace(0.0, ap.path.length_m, 4000)
     ax1.plot(s, np.minimum(ap.speed_limit(s), 2.0), color="0.6", lw=0.8, label="speed limit")
     for prof, label, color, j in (
-        (cmp.optimal, "optimal", "tab:red", cmp.mc_optimal_s),
-        (cmp.naive, "naive (switch-back limit)", "tab:blue", cmp.mc_naive_s),
+        (cmp.optimal, "optimal", "tab:red", cmp.expected_optimal_s),
+        (cmp.naive, "naive (switch-back limit)", "tab:blue", cmp.expected_naive_s),
     ):
         t = np.linspace(0.0, prof.end_time_s, 6000)
         ss, v, _ = prof.states_at(t)
@@ -132,9 +147,24 @@ def fig4_raster(
     ax1.set_xlabel("arc length s [m]")
     ax1.set_ylabel("speed v [m/s]")
     ax1.set_ylim(0.0, 1.15 * max(cmp.optimal.peak_speed_mps, cmp.naive.peak_speed_mps))
-    ax1.set_title("Fig. 4: optimal velocity profile along the raster")
+    ax1.set_title(f"Fig. 4: optimal velocity profile along the raster ({cfg.path.raster_locate})")
     ax1.grid(alpha=0.3)
     ax1.legend(fontsize=7, loc="upper right")
+    own = cfg.path.raster_locate
+    spacing = {own: ap.path.spacing_m, cmp.counterpart_locate: cmp.counterpart_spacing_m}
+    expected = {own: cmp.expected_optimal_s, cmp.counterpart_locate: cmp.counterpart_expected_s}
+    meas = measured or {}
+    names = ["chord", "first-edge"]
+    x = np.arange(len(names))
+    ax2.bar(x - 0.2, [expected[n] for n in names], 0.4, color="0.7", label="expected")
+    ax2.bar(x + 0.2, [meas.get(n, math.nan) for n in names], 0.4, color="tab:red", label="measured")
+    ax2.set_xticks(
+        x,
+        [f"{n}\n{spacing[n] * 1000:.1f} mm" if spacing[n] > 0 else f"{n}\ncoverage" for n in names],
+    )
+    ax2.set_ylabel("mean total time [s]")
+    ax2.set_title("localisation: chord vs dense first edge", fontsize=9)
+    ax2.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -147,27 +177,32 @@ def _finite(x: Any) -> float | None:
     return None
 
 
+#: the stop reasons of a trial that came to rest where it believed the coin was
+AT_REST = ("completed_found", "completed_off_target")
+
+
 def summarise_area(
     rows: list[tuple[Any, dict[str, Any]]], plan: Any, cfg: SeekerConfig
 ) -> dict[str, Any]:
-    """summary.json of a raster campaign: trial statistics and the profile comparison."""
+    """summary.json of a raster campaign: trial statistics and the profile comparison. The
+    final errors and times are over every trial that came to rest (found or off target)."""
     if plan.path_kind:
-        from dataclasses import replace
-
         cfg = replace(cfg, path=replace(cfg.path, kind=plan.path_kind))
     found = [r for _, r in rows if r.get("found")]
-    totals = [t for r in found if (t := _finite(r.get("total_time_s"))) is not None]
-    preds = [t for r in found if (t := _finite(r.get("predicted_total_time_s"))) is not None]
-    errs = [e for r in found if (e := _finite(r.get("final_error_m"))) is not None]
+    rest = [r for _, r in rows if r.get("stop_reason") in AT_REST]
+    totals = [t for r in rest if (t := _finite(r.get("total_time_s"))) is not None]
+    preds = [t for r in rest if (t := _finite(r.get("predicted_total_time_s"))) is not None]
+    errs = [e for r in rest if (e := _finite(r.get("final_error_m"))) is not None]
     dev = [
         abs(m / p - 1.0)
-        for r in found
+        for r in rest
         if (m := _finite(r.get("total_time_s"))) is not None
         and (p := _finite(r.get("predicted_total_time_s")))
     ]
     mean, sem = mean_sem(totals)
     cmp = compare_profiles(cfg)
     ap = plan_area(cfg)
+    nan = math.nan
     return {
         "setup": {
             "path": "raster",
@@ -186,21 +221,24 @@ def summarise_area(
         "raster": {
             "n_trials": len(rows),
             "n_found": len(found),
+            "n_off_target": sum(1 for r in rest if r.get("stop_reason") == AT_REST[1]),
             "mean_total_time_s": mean,
             "sem_total_time_s": sem,
-            "mean_predicted_total_time_s": float(np.mean(preds)) if preds else math.nan,
-            "max_time_deviation": max(dev) if dev else math.nan,
-            "max_final_error_m": max(errs) if errs else math.nan,
-            "mean_final_error_m": float(np.mean(errs)) if errs else math.nan,
+            "mean_predicted_total_time_s": float(np.mean(preds)) if preds else nan,
+            "max_time_deviation": max(dev) if dev else nan,
+            "max_final_error_m": max(errs) if errs else nan,
+            "mean_final_error_m": float(np.mean(errs)) if errs else nan,
+            "median_final_error_m": float(np.median(errs)) if errs else nan,
+            "p95_final_error_m": float(np.percentile(errs, 95)) if errs else nan,
         },
         "comparison": {
-            "model_optimal_s": cmp.model_optimal_s,
-            "model_naive_s": cmp.model_naive_s,
-            "model_saving": cmp.model_saving,
-            "mc_optimal_s": cmp.mc_optimal_s,
-            "mc_naive_s": cmp.mc_naive_s,
-            "mc_saving": cmp.mc_saving,
-            "mc_coins": cmp.mc_coins,
+            "expected_optimal_s": cmp.expected_optimal_s,
+            "expected_naive_s": cmp.expected_naive_s,
+            "saving": cmp.saving,
+            "coins": cmp.coins,
+            "counterpart_locate": cmp.counterpart_locate,
+            "counterpart_spacing_m": cmp.counterpart_spacing_m,
+            "counterpart_expected_s": cmp.counterpart_expected_s,
         },
         "policies": {},
     }
@@ -210,32 +248,44 @@ def _f(x: Any, digits: int = 3) -> str:
     return f"{x:.{digits}f}" if isinstance(x, int | float) and math.isfinite(x) else "–"
 
 
+def _mm(x: Any) -> str:
+    return _f(x * 1000 if isinstance(x, int | float) else x, 2)
+
+
 def area_results_md(summary: dict[str, Any]) -> str:
     """Markdown rows of a raster campaign (trials, then optimum against naive)."""
     st, ra, c = summary["setup"], summary["raster"], summary["comparison"]
+    other = c["counterpart_spacing_m"]
+    other_txt = f"{other * 1000:.1f} mm passes" if other > 0 else "coverage spacing"
     return "\n".join(
         [
             f"Raster: {st['passes']} passes {st['spacing_m'] * 1000:.1f} mm apart over "
             f"{st['raster_size_m'][0]:g} × {st['raster_size_m'][1]:g} m "
             f"(path {st['path_length_m']:.3f} m, sensing radius "
-            f"{st['sensing_radius_m'] * 1000:g} mm, worst-case coin estimate error "
+            f"{st['sensing_radius_m'] * 1000:g} mm), coin located by the "
+            f"{st['raster_locate']} (worst-case estimate error "
             f"{st['locate_error_bound_m'] * 1000:.2f} mm).",
             "",
-            "| trials found | measured mean ± SE [s] | predicted mean [s] | max |measured/"
-            "predicted − 1| | final error mean / max [mm] |",
-            "|---|---|---|---|---|",
-            f"| {ra['n_found']}/{ra['n_trials']} | {_f(ra['mean_total_time_s'])} ± "
-            f"{_f(ra['sem_total_time_s'])} | {_f(ra['mean_predicted_total_time_s'])} | "
+            "| trials found | off target | measured mean ± SE [s] | predicted mean [s] | "
+            "expected E[T] [s] | max |measured/predicted − 1| | final error median / p95 / "
+            "max [mm] |",
+            "|---|---|---|---|---|---|---|",
+            f"| {ra['n_found']}/{ra['n_trials']} | {ra.get('n_off_target', 0)} | "
+            f"{_f(ra['mean_total_time_s'])} ± {_f(ra['sem_total_time_s'])} | "
+            f"{_f(ra['mean_predicted_total_time_s'])} | {_f(c['expected_optimal_s'])} | "
             f"{_f(ra['max_time_deviation'] * 100, 2)} % | "
-            f"{_f(ra['mean_final_error_m'] * 1000, 2)} / {_f(ra['max_final_error_m'] * 1000, 2)} |",
+            f"{_mm(ra['median_final_error_m'])} / {_mm(ra['p95_final_error_m'])} / "
+            f"{_mm(ra['max_final_error_m'])} |",
             "",
-            "| raster profile | expected time, cost model [s] | expected time, controller's "
-            f"prediction over {c['mc_coins']} uniform coins [s] |",
-            "|---|---|---|",
-            f"| optimizer | {_f(c['model_optimal_s'])} | {_f(c['mc_optimal_s'])} |",
+            f"| raster profile | expected total time (the trial's prediction over {c['coins']} "
+            "seeded uniform coins, localisation included) [s] |",
+            "|---|---|",
+            f"| optimizer | {_f(c['expected_optimal_s'])} |",
             f"| naive (straight-line optimum at the switch-back limit) | "
-            f"{_f(c['model_naive_s'])} | {_f(c['mc_naive_s'])} |",
-            f"| saving | {c['model_saving'] * 100:.1f} % | {c['mc_saving'] * 100:.1f} % |",
+            f"{_f(c['expected_naive_s'])} |",
+            f"| saving | {c['saving'] * 100:.1f} % |",
+            f"| the same rectangle, {other_txt}, located by the {c['counterpart_locate']} | "
+            f"{_f(c['counterpart_expected_s'])} |",
             "",
         ]
     )
