@@ -221,7 +221,7 @@ def test_default_raster_trial_stays_inside_its_workspace() -> None:
     """Issue 13 item 4: the default configuration's raster, default coin, detected at 2.79 s:
     the return left the workspace box while the plan said runout 0. The area plan now tries
     every possible detection point and draws the workspace around every return."""
-    from control.area_trial import plan_area
+    from control.area_trial import plan_area, predicted_times_s
 
     cfg = replace(SeekerConfig(), path=replace(SeekerConfig().path, kind="raster"))
     ap = plan_area(cfg)
@@ -239,13 +239,14 @@ def test_default_raster_trial_stays_inside_its_workspace() -> None:
         timeout=280,
     )
     d = json.loads(p.stdout)
-    # it comes to rest at the estimate instead of leaving the workspace; the default raster's
-    # pass spacing (coverage from the sensing radius) locates the coin only to about the
-    # spacing, so that rest may be "off target" (exit 1) but within the locator's worst case
-    assert d["stop_reason"] in ("completed_found", "completed_off_target"), d["stop_message"]
-    assert p.returncode == (0 if d["stop_reason"] == "completed_found" else 1), p.stderr
-    assert d["final_error_m"] <= ap.locator.worst_error_m + 1e-3
-    assert d["detect_time_s"] == pytest.approx(2.79, abs=0.02)
+    # issue 25: at coverage spacing the chord locates the coin; the trial ends over it
+    assert d["stop_reason"] == "completed_found", d["stop_message"]
+    assert p.returncode == 0, p.stderr
+    assert d["final_error_m"] <= cfg.control.found_tolerance_m
+    assert d["locate_error_bound_m"] == pytest.approx(ap.locate_error_bound_m)
+    _, t_det, total = predicted_times_s(ap, (d["coin_xy_m"][0], d["coin_xy_m"][1]))
+    assert d["detect_time_s"] == pytest.approx(t_det, abs=0.005)
+    assert d["total_time_s"] == pytest.approx(total, rel=0.01)
     assert d["runout_m"] == pytest.approx(ap.runout_m) and d["runout_m"] > 0.05
     assert math.isfinite(d["final_error_m"])
 

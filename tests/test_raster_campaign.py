@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from control.area_trial import area_path_plan
 from drivers.config import load_config
 from tools.campaign.run import plan_campaign, run_campaign
 from tools.report.campaign import make_report
@@ -28,14 +30,66 @@ def test_raster_campaign_report_has_fig4_and_the_comparison(tmp_path: Path) -> N
     assert ra["n_found"] == 2 and ra["max_final_error_m"] < 0.005
     assert ra["max_time_deviation"] < 0.05
     cmp = out.summary["comparison"]
-    assert cmp["mc_optimal_s"] < cmp["mc_naive_s"] and cmp["model_optimal_s"] < cmp["model_naive_s"]
+    assert cmp["expected_optimal_s"] < cmp["expected_naive_s"]
+    # one expected time: the one seeker plan --path raster says for the same file
+    pp = area_path_plan(CFG)
+    assert cmp["expected_optimal_s"] == pp.expected_time_s
+    assert cmp["expected_naive_s"] == pp.naive_expected_time_s
+    # the dense first-edge file against its rectangle at coverage spacing, by the chord
+    assert cmp["counterpart_locate"] == "chord" and cmp["counterpart_spacing_m"] == 0.0
+    assert 0 < cmp["counterpart_expected_s"] < cmp["expected_optimal_s"]
     rep = make_report(tmp_path)
     assert (tmp_path / "report" / "fig4_raster_profile.png").stat().st_size > 10_000
     md = (tmp_path / "report" / "results.md").read_text()
-    assert "naive" in md and f"{cmp['mc_saving'] * 100:.1f} %" in md
+    assert "naive" in md and f"{cmp['saving'] * 100:.1f} %" in md
+    assert f"| {cmp['expected_optimal_s']:.3f} |" in md
     assert rep.results_md is not None
     stored = json.loads((tmp_path / "summary.json").read_text())
     assert stored["raster"]["n_found"] == 2
+
+
+def test_plan_says_the_expected_time_the_campaign_says(capsys: pytest.CaptureFixture[str]) -> None:
+    from tools.cli import main
+
+    assert main(["plan", "--path", "raster", "--config", RASTER_TOML, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    pp = area_path_plan(CFG)
+    assert out["expected_time_s"] == pp.expected_time_s
+    assert out["naive_expected_time_s"] == pp.naive_expected_time_s
+    assert out["segments"] == [s.to_dict() for s in pp.profile.segments]
+
+
+def _off_target_trial(spec: Any) -> dict[str, Any]:
+    """A trial that comes to rest 7.6 mm off the coin (as the first edge alone at coverage
+    spacing does)."""
+    return {
+        "stop_reason": "completed_off_target",
+        "stop_message": "completed off target: 7.60 mm from the coin",
+        "found": False,
+        "final_error_m": 0.0076 + 0.001 * spec.target_index,
+        "total_time_s": 3.0,
+        "predicted_total_time_s": 3.0,
+        "coin_xy_m": list(spec.coin_xy_m),
+    }
+
+
+def test_off_target_trials_fail_the_campaign_and_show_their_errors(tmp_path: Path) -> None:
+    plan = plan_campaign(("optimal",), 3, 1, 5, False, CFG, RASTER_TOML)
+    out = run_campaign(plan, tmp_path, cfg=CFG, workers=1, run_fn=_off_target_trial, progress=False)
+    assert [e for _, e in out.failed] == [
+        f"completed off target, {7.6 + k:.2f} mm from the coin" for k in range(3)
+    ]
+    ra = out.summary["raster"]
+    assert ra["n_found"] == 0 and ra["n_off_target"] == 3
+    assert ra["max_final_error_m"] == pytest.approx(0.0096)
+    assert ra["median_final_error_m"] == pytest.approx(0.0086)
+    # a resumed run (nothing left to do) still says so
+    again = run_campaign(
+        plan, tmp_path, cfg=CFG, workers=1, run_fn=_off_target_trial, progress=False
+    )
+    assert again.ran == 0 and len(again.failed) == 3
+    md = make_report(tmp_path).table_md
+    assert md is not None and "| 0/3 | 3 |" in md and "8.60 / " in md and " / 9.60 |" in md
 
 
 @pytest.mark.timeout(300)

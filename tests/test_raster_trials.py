@@ -7,12 +7,13 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 from control.area_trial import plan_area, random_coins_m
-from drivers.config import load_config
+from drivers.config import SeekerConfig, load_config
 from tools.recording.mcap_read import read_mcap
 from tools.trial.raster import run_area_trial
 from tools.trial.runner import TrialRequest
@@ -66,3 +67,62 @@ def test_cli_refuses_a_coin_outside_the_rectangle() -> None:
     )
     assert p.returncode == 2
     assert "outside the raster rectangle" in p.stderr and "Traceback" not in p.stderr
+
+
+# --------------------------------------------------------------------------- issue 25
+
+DEFAULT = replace(SeekerConfig(), path=replace(SeekerConfig().path, kind="raster"))
+
+
+def _edge_coins() -> list[tuple[str, tuple[float, float]]]:
+    (x0, y0), (w, h) = DEFAULT.path.raster_origin_m, DEFAULT.path.raster_size_m
+    d = plan_area(DEFAULT).path.spacing_m
+    return [
+        ("lower-left corner", (x0, y0)),
+        ("upper-right corner", (x0 + w, y0 + h)),
+        ("upper-left corner", (x0, y0 + h)),
+        ("right edge", (x0 + w, y0 + 0.4 * h)),
+        ("under the first pass", (x0 + 0.1, y0 + d / 2)),
+        ("under the last pass", (x0 + 0.3, y0 + h - d / 2)),
+        ("between passes 2 and 3", (x0 + 0.2, y0 + 2 * d)),
+        ("between passes 5 and 6", (x0 + 0.45, y0 + 5 * d)),
+    ]
+
+
+@pytest.mark.timeout(600)
+def test_coverage_raster_ends_over_every_coin_at_the_edges_and_between_passes() -> None:
+    """The default configuration's raster (25 mm passes, 15 mm sensor) locates the coin by its
+    chord and the cross move: at rest over it (found, final error within the tolerance) for
+    coins at the rectangle's corners and edges, under the first and last pass and exactly
+    between two passes, in the predicted time."""
+    ap = plan_area(DEFAULT)
+    assert ap.path.spacing_m == pytest.approx(0.025) and ap.chord is not None
+    for name, coin in _edge_coins():
+        req = TrialRequest(policy="optimal", coin_s_m=0.0, config=DEFAULT, seed=1)
+        res = run_area_trial(req, coin)
+        assert res.found and res.stop_reason.value == "completed_found", (name, res.stop_message)
+        assert res.final_error_m is not None, name
+        assert res.final_error_m <= DEFAULT.control.found_tolerance_m, (name, res.final_error_m)
+        assert res.final_error_m <= ap.locate_error_bound_m + 5e-4, (name, res.final_error_m)
+        assert res.total_time_s == pytest.approx(res.predicted_total_time_s, rel=0.02), name
+
+
+@pytest.mark.timeout(300)
+def test_the_mcap_scene_shows_the_chord_and_the_estimate(tmp_path: Path) -> None:
+    """The localisation is recorded: the /scene "locate" entity carries the edges, the chord
+    and the estimate (and a cross move's edge), its estimate where the arm came to rest."""
+    # 8.5 mm below pass 2 (y 0.4125 m), 16.5 mm above pass 1 (unseen): either side of pass 2
+    coin = (0.012, 0.404)
+    out = tmp_path / "locate.mcap"
+    req = TrialRequest(policy="optimal", coin_s_m=0.0, config=DEFAULT, out_path=str(out))
+    res = run_area_trial(req, coin)
+    assert res.found, res.stop_message
+    mc = read_mcap(out)
+    locs = [e for m in mc.topic("/scene") for e in m.data["entities"] if e["id"] == "locate"]
+    steps = [dict((kv["key"], kv["value"]) for kv in e["metadata"])["step"] for e in locs]
+    assert steps == ["cross", "crossed"]
+    last = dict((kv["key"], kv["value"]) for kv in locs[-1]["metadata"])
+    est = tuple(float(v) for v in last["estimate_m"].split(","))
+    assert abs(est[0] - coin[0]) < 1e-3 and abs(est[1] - coin[1]) < 1e-3
+    assert "cross_edge_m" in last and float(last["chord_m"]) > 0.02
+    assert len(locs[-1]["spheres"]) >= 5 and locs[-1]["lines"]
