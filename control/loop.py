@@ -329,6 +329,9 @@ class ControlLoop:
         self._s_on = 0.0
         self._p_on = (0.0, 0.0)
         self._fix: ChordFix | None = None
+        #: the line: refine the estimate by the falling edge (once), and whether it was
+        self._refine = False
+        self._refined = False
         self._xy = np.zeros(2)
 
     @property
@@ -494,8 +497,8 @@ class ControlLoop:
             self._locate(cycle, ts_ns, ref_phase)
         elif phase is LoopPhase.CROSS:
             self._cross(cycle, ts_ns, ref_phase)
-        elif phase is LoopPhase.RETURN and ref_phase is Phase.HOLD:
-            self._move(Event.AT_TARGET, cycle, ts_ns)
+        elif phase is LoopPhase.RETURN:
+            self._return(cycle, ts_ns, ref_phase)
         self.fb.edge_pending = self.fb.fall_pending = False  # edges count in the search only
         ct = self.ct
         settled = self._settle.update(cycle, ct.tool_x_m, ct.tool_y_m, ref_phase is Phase.HOLD)
@@ -532,8 +535,25 @@ class ControlLoop:
             self._p_on = self._edge_xy(fb.edge_sync)
             self._detect_cycle = cycle
             self._move(Event.CHORD_OPEN, cycle, ts_ns)
-        elif fb.edge_pending and self.reference.detect(self._edge_s(fb.edge_sync)):
-            self._move(Event.DETECTED, cycle, ts_ns)
+        elif fb.edge_pending:
+            s_on = self._edge_s(fb.edge_sync)
+            if self.reference.detect(s_on):
+                self._s_on = s_on
+                self._refine = not self.reference.straight_active
+                self._move(Event.DETECTED, cycle, ts_ns)
+
+    def _return(self, cycle: int, ts_ns: int, ref_phase: Phase) -> None:
+        """RETURN: at target -> SETTLE. On the line, a falling edge while the return still
+        moves on past the coin gives the estimate from both edges, (s_on + s_off)/2 − h/2
+        (the sensing radius drops out), taken when it does not make the return longer."""
+        if ref_phase is Phase.HOLD:
+            self._move(Event.AT_TARGET, cycle, ts_ns)
+        elif self._refine and self.fb.fall_pending:
+            self._refine = False
+            s_off = self._edge_s(self.fb.fall_sync)
+            both = 0.5 * (self._s_on + s_off) - 0.5 * self._hysteresis_m
+            if self.reference.retarget(both):
+                self._refined = True
 
     def _locate(self, cycle: int, ts_ns: int, ref_phase: Phase) -> None:
         """LOCATE: on along the search profile to the falling edge; then the fix from both

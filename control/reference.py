@@ -111,6 +111,8 @@ class ReferenceStreamer:
         #: approach, the first stage, is not)
         self._cross_end = (0.0, 0.0)
         self.cross_line_active = False
+        #: periods streamed of the along-path return (its elapsed time: retarget)
+        self._return_steps = 0
 
     @property
     def t_s(self) -> float:
@@ -145,6 +147,7 @@ class ReferenceStreamer:
                 self.a_mps2[:] = 0.0
             return self.phase
         elif self.phase is Phase.RETURN or self.phase is Phase.BRAKE:
+            self._return_steps += 1
             if self.returner.step(sva):
                 self.returned = self.phase is Phase.RETURN
                 self.phase = Phase.HOLD
@@ -180,7 +183,32 @@ class ReferenceStreamer:
         else:
             self.path.eval(target, self.coin_estimate_xy_m, self._t, self._k)
             self.returner.start(float(sva[0]), float(sva[1]), float(sva[2]), target)
+            self._return_steps = 0
         self.phase = Phase.RETURN
+        return True
+
+    def retarget(self, target_m: float) -> bool:
+        """A better estimate [m] along the path while the along-path return still moves on
+        past the coin (its falling edge): the return from the current state to it, only when
+        that ends no later than the return under way. True when it was taken."""
+        if self.phase is not Phase.RETURN or self.straight_active:
+            return False
+        s, v, a = float(self.sva[0]), float(self.sva[1]), float(self.sva[2])
+        limits = getattr(self.returner, "limits", None)
+        old_s = float(getattr(self.returner, "duration_s", math.nan))
+        if v <= 0.0 or limits is None or not math.isfinite(old_s):
+            return False
+        remaining_s = old_s - self._return_steps * self.period_s
+        try:
+            new_s = float(limits.time_s(s, v, a, target_m))
+        except Exception:  # a state Ruckig refuses: keep the return under way
+            return False
+        if not new_s <= remaining_s:
+            return False
+        self.returner.start(s, v, a, target_m)
+        self._return_steps = 0
+        self.coin_estimate_m = target_m
+        self.path.eval(target_m, self.coin_estimate_xy_m, self._t, self._k)
         return True
 
     def start_cross(

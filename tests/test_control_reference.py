@@ -82,3 +82,43 @@ def test_projection_onto_the_path() -> None:
     ref.step(0.3)
     s = float(ref.sva[0])
     assert ref.path_coordinate(float(ref.x_m[0]) + 0.002, 0.46) == pytest.approx(s + 0.002)
+
+
+def _return_under_way() -> tuple[ReferenceStreamer, int]:
+    """Detected at s = 0.2 m, 30 periods into the return (still moving on past the coin)."""
+    ref = _streamer()
+    t = 0.0
+    while ref.sva[0] < 0.2:
+        ref.step(t)
+        t += PERIOD_S
+    assert ref.detect(float(ref.sva[0]))
+    for _ in range(30):
+        ref.step(t)
+    assert float(ref.sva[1]) > 0.0
+    return ref, 30
+
+
+def _periods_to_rest(ref: ReferenceStreamer) -> int:
+    n = 0
+    while ref.step(0.0) is Phase.RETURN:
+        n += 1
+    return n
+
+
+def test_a_falling_edge_retargets_the_return_only_when_it_ends_no_later() -> None:
+    """Issue 25 item 3: the two-edge estimate is taken when the return does not get longer."""
+    ref, _ = _return_under_way()
+    old = ref.coin_estimate_m
+    baseline, _ = _return_under_way()
+    n_old = _periods_to_rest(baseline)
+    # a target 0.3 mm further on (less to come back): taken, and the return is not longer
+    assert ref.retarget(old + 0.0003)
+    assert ref.coin_estimate_m == pytest.approx(old + 0.0003)
+    n_new = _periods_to_rest(ref)
+    assert n_new <= n_old
+    assert float(ref.sva[0]) == pytest.approx(old + 0.0003, abs=1e-9)
+    # a target 5 mm back (a longer return): refused, the return under way goes on
+    ref2, _ = _return_under_way()
+    assert not ref2.retarget(old - 0.005)
+    assert ref2.coin_estimate_m == old
+    assert _periods_to_rest(ref2) == n_old

@@ -207,13 +207,16 @@ def format_table(summary: dict[str, object]) -> str:
         cmp = summary.get("comparison", {})
         assert isinstance(cmp, dict)
         return (
-            f"raster: {area['n_found']}/{area['n_trials']} found, mean total "
+            f"raster: {area['n_found']}/{area['n_trials']} found, "
+            f"{area.get('n_off_target', 0)} off target, mean total "
             f"{_fmt(area['mean_total_time_s'])} s (predicted "
             f"{_fmt(area['mean_predicted_total_time_s'])} s), max |measured/predicted - 1| "
-            f"{_fmt(area['max_time_deviation'])}, max final error "
+            f"{_fmt(area['max_time_deviation'])}, final error median / p95 / max "
+            f"{_fmt(area.get('median_final_error_m', math.nan) * 1000, 2)} / "
+            f"{_fmt(area.get('p95_final_error_m', math.nan) * 1000, 2)} / "
             f"{_fmt(area['max_final_error_m'] * 1000, 2)} mm\n"
-            f"expected time: optimizer {_fmt(cmp['mc_optimal_s'])} s, naive "
-            f"{_fmt(cmp['mc_naive_s'])} s (saving {_fmt(cmp['mc_saving'] * 100, 1)} %)"
+            f"expected time: optimizer {_fmt(cmp['expected_optimal_s'])} s, naive "
+            f"{_fmt(cmp['expected_naive_s'])} s (saving {_fmt(cmp['saving'] * 100, 1)} %)"
         )
     policies = summary.get("policies", {})
     assert isinstance(policies, dict)
