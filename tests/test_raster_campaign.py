@@ -12,7 +12,7 @@ import pytest
 
 from control.area_trial import area_path_plan
 from drivers.config import load_config
-from tools.campaign.run import plan_campaign, run_campaign
+from tools.campaign.run import CampaignError, plan_campaign, run_campaign
 from tools.report.campaign import make_report
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -108,3 +108,26 @@ def test_finite_radius_campaign_on_the_line(tmp_path: Path) -> None:
     make_report(tmp_path)
     md = (tmp_path / "report" / "results.md").read_text()
     assert "Finite sensing radius" in md and "| radius-optimal |" in md
+
+
+def test_report_compares_with_another_raster_campaign(tmp_path: Path) -> None:
+    """seeker report DIR --compare DIR2: Fig. 4 and results.md carry the other campaign's
+    way to locate, its expected and its measured mean total time."""
+    plan = plan_campaign(("optimal",), 2, 1, 5, False, CFG, RASTER_TOML)
+    a, b = tmp_path / "a", tmp_path / "b"
+    for d in (a, b):
+        run_campaign(plan, d, cfg=CFG, workers=1, run_fn=_off_target_trial, progress=False)
+    other = json.loads((b / "summary.json").read_text())
+    other["setup"]["raster_locate"] = "chord"
+    other["setup"]["spacing_m"] = 0.025
+    other["comparison"]["expected_optimal_s"] = 1.234
+    other["raster"]["mean_total_time_s"] = 1.3
+    (b / "summary.json").write_text(json.dumps(other))
+    rep = make_report(a, compare=b)
+    md = (a / "report" / "results.md").read_text()
+    assert "| compared campaign |" in md and "| chord | 25.0 mm | 0/2 | 1.234 | 1.300 |" in md
+    assert (a / "report" / "fig4_raster_profile.png").stat().st_size > 10_000
+    assert rep.table_md is not None
+    with pytest.raises(CampaignError, match="not a raster campaign"):
+        (b / "summary.json").write_text(json.dumps({"policies": {}}))
+        make_report(a, compare=b)

@@ -26,6 +26,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="INDEX",
         help="coin index for Fig. 3a (default: the coin nearest 0.6·L)",
     )
+    parser.add_argument(
+        "--compare",
+        default=None,
+        metavar="DIR2",
+        help="raster campaigns: another raster campaign located the other way (chord against "
+        "first edge) whose expected and measured mean total times Fig. 4 shows too",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
 
         outcome = make_trial_report(args.dir)
     else:
-        outcome = make_report(args.dir, target_index=args.target)
+        outcome = make_report(args.dir, target_index=args.target, compare=args.compare)
     if outcome.incomplete:
         import sys
 

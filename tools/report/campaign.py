@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -276,8 +277,11 @@ def results_table(summary: dict[str, Any]) -> str:
     return "\n".join(lines + notes) + "\n"
 
 
-def make_report(out_dir: str | Path, *, target_index: int | None = None) -> ReportOutcome:
-    """Write DIR/report/ (see the module docstring) and return what was written."""
+def make_report(
+    out_dir: str | Path, *, target_index: int | None = None, compare: str | Path | None = None
+) -> ReportOutcome:
+    """Write DIR/report/ (see the module docstring) and return what was written. ``compare``:
+    a raster campaign's other raster campaign (its summary.json) for Fig. 4."""
     out = Path(out_dir)
     plan = load_plan(out)
     cfg = load_config(plan.config_path)
@@ -286,8 +290,10 @@ def make_report(out_dir: str | Path, *, target_index: int | None = None) -> Repo
         raise CampaignError(
             f"{out} has no finished trials yet; run `seeker campaign --out {out}` first"
         )
+    if compare is not None and not plan.coins_xy_m:
+        raise CampaignError("--compare: only for a raster campaign (Fig. 4)")
     if plan.coins_xy_m:
-        area = _area_report(out, plan, cfg, rows)
+        area = _area_report(out, plan, cfg, rows, _other_summary(compare))
         area.incomplete = _incomplete(out, plan, len(rows))
         if area.incomplete and area.results_md is not None:
             text = area.results_md.read_text()
@@ -333,13 +339,36 @@ def make_report(out_dir: str | Path, *, target_index: int | None = None) -> Repo
     return result
 
 
+def _other_summary(compare: str | Path | None) -> dict[str, Any] | None:
+    """The summary.json of the raster campaign to compare with (CampaignError if none)."""
+    if compare is None:
+        return None
+    path = Path(compare) / "summary.json"
+    try:
+        other: dict[str, Any] = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise CampaignError(f"--compare {compare}: cannot read {path}: {exc}") from None
+    if "raster" not in other:
+        raise CampaignError(f"--compare {compare}: not a raster campaign ({path})")
+    return other
+
+
 def _area_report(
-    out: Path, plan: CampaignPlan, cfg: SeekerConfig, rows: list[tuple[Any, dict[str, Any]]]
+    out: Path,
+    plan: CampaignPlan,
+    cfg: SeekerConfig,
+    rows: list[tuple[Any, dict[str, Any]]],
+    other: dict[str, Any] | None = None,
 ) -> ReportOutcome:
     """The report of a raster campaign: Fig. 4 and the raster rows of results.md."""
     from dataclasses import replace
 
-    from tools.report.raster import area_results_md, compare_profiles, fig4_raster
+    from tools.report.raster import (
+        area_results_md,
+        compare_profiles,
+        fig4_raster,
+        with_other_campaign,
+    )
 
     if plan.path_kind:
         cfg = replace(cfg, path=replace(cfg.path, kind=plan.path_kind))
@@ -349,6 +378,17 @@ def _area_report(
     summary = summarise(rows, plan, cfg)
     cmp = compare_profiles(cfg)
     measured = {cfg.path.raster_locate: float(summary["raster"]["mean_total_time_s"])}
+    if other is not None:
+        cmp, measured = with_other_campaign(cmp, measured, other)
+        summary["compared"] = {
+            "raster_locate": other["setup"]["raster_locate"],
+            "spacing_m": other["setup"]["spacing_m"],
+            "raster_size_m": other["setup"]["raster_size_m"],
+            "expected_s": other["comparison"]["expected_optimal_s"],
+            "mean_total_time_s": other["raster"]["mean_total_time_s"],
+            "n_found": other["raster"]["n_found"],
+            "n_trials": other["raster"]["n_trials"],
+        }
     result.figures.append(
         fig4_raster(cfg, cmp, rep / "fig4_raster_profile.png", plan.coins_xy_m, measured)
     )

@@ -99,6 +99,21 @@ def compare_profiles(cfg: SeekerConfig) -> ProfileComparison:
     )
 
 
+def with_other_campaign(
+    cmp: ProfileComparison, measured: dict[str, float], other: dict[str, Any]
+) -> tuple[ProfileComparison, dict[str, float]]:
+    """The comparison with another raster campaign's numbers (its summary.json) as the
+    counterpart: its way to locate, spacing, expected and measured mean total time."""
+    locate = str(other["setup"].get("raster_locate", "first-edge"))
+    cmp = replace(
+        cmp,
+        counterpart_locate=locate,
+        counterpart_spacing_m=float(other["setup"]["spacing_m"]),
+        counterpart_expected_s=float(other["comparison"]["expected_optimal_s"]),
+    )
+    return cmp, {**measured, locate: float(other["raster"]["mean_total_time_s"])}
+
+
 def fig4_raster(
     cfg: SeekerConfig,
     cmp: ProfileComparison,
@@ -287,5 +302,22 @@ def area_results_md(summary: dict[str, Any]) -> str:
             f"| the same rectangle, {other_txt}, located by the {c['counterpart_locate']} | "
             f"{_f(c['counterpart_expected_s'])} |",
             "",
+            *_compared_md(summary.get("compared")),
         ]
     )
+
+
+def _compared_md(other: dict[str, Any] | None) -> list[str]:
+    """The rows of the campaign compared with (seeker report --compare)."""
+    if not other:
+        return []
+    w, h = other["raster_size_m"]
+    return [
+        "| compared campaign | located by | passes | found | expected E[T] [s] | "
+        "measured mean [s] |",
+        "|---|---|---|---|---|---|",
+        f"| {w:g} × {h:g} m | {other['raster_locate']} | {other['spacing_m'] * 1000:.1f} mm | "
+        f"{other['n_found']}/{other['n_trials']} | {_f(other['expected_s'])} | "
+        f"{_f(other['mean_total_time_s'])} |",
+        "",
+    ]
