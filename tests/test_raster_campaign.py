@@ -11,8 +11,9 @@ from typing import Any
 import pytest
 
 from control.area_trial import area_path_plan
-from drivers.config import load_config
-from tools.campaign.run import CampaignError, plan_campaign, run_campaign
+from drivers.validation import load_config
+from tools.campaign.run import CampaignError, run_campaign
+from tools.campaign.spec import plan_campaign
 from tools.report.campaign import make_report
 
 ROOT = Path(__file__).resolve().parent.parent
