@@ -72,7 +72,7 @@ from drivers.config import SeekerConfig
 from drivers.link import link_failure
 from drivers.robot import Robot
 from drivers.units import DriveUnits
-from planner.chord_locate import ChordFix, ChordLocator, LocateStep
+from planner.chord_locate import ChordFix, ChordLocator, LocateStep, search_extension_m
 
 __all__ = [
     "DRY_RUN_NOTE",
@@ -329,6 +329,8 @@ class ControlLoop:
         self._s_on = 0.0
         self._p_on = (0.0, 0.0)
         self._fix: ChordFix | None = None
+        #: LOCATE went on past the end of the search (search_extension_m)
+        self._extended = False
         #: the line: refine the estimate by the falling edge (once), and whether it was
         self._refine = False
         self._refined = False
@@ -563,9 +565,17 @@ class ControlLoop:
         if chord is None:
             return
         fb = self.fb
+        ref = self.reference
         if fb.fall_pending:
             p_off = self._edge_xy(fb.fall_sync)
-        elif ref_phase is Phase.HOLD:
+        elif ref_phase is Phase.HOLD and not self._extended:
+            # the search came to rest with the coin still seen: on along its end tangent,
+            # watching for the falling edge (planner.chord_locate.search_extension_m)
+            self._extended = True
+            goal = search_extension_m(ref.path, float(ref.sva[0]), chord.r_m, chord.h_m)
+            ref.start_cross(goal, (0.0, 0.0), goal)
+            return
+        elif ref_phase is Phase.HOLD:  # no falling edge at all: the fix from here
             p_off = (float(self.ct.tool_x_m), float(self.ct.tool_y_m))
         else:
             return

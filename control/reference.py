@@ -219,9 +219,10 @@ class ReferenceStreamer:
     ) -> bool:
         """The cross move: a jerk-limited approach from the current reference state to
         ``start_m``, reached at ``velocity_mps`` (and no acceleration), then the straight
-        line on to rest at ``end_m`` [m] (``cross_line_active`` while it runs). False (and
-        nothing done) without a straight streamer or outside SEARCH."""
-        if self.straight is None or self.phase is not Phase.SEARCH:
+        line on to rest at ``end_m`` [m] (``cross_line_active`` while it runs); with
+        start = end at rest, one straight move there. False (and nothing done) without a
+        straight streamer or once returning."""
+        if self.straight is None or self.phase not in (Phase.SEARCH, Phase.HOLD, Phase.CROSS):
             return False
         self._cross_end = end_m
         self.cross_line_active = False

@@ -355,15 +355,29 @@ class LocateModel:
         prof = profile
         t_on = prof.time_at_position(s_on)
         s_off = self._falling_s(coin, s_on)
-        if not math.isfinite(s_off):  # lost only when the search ends: fix at its end
-            s_off = self.path.length_m
-        t_off = prof.time_at_position(s_off)
-        if not math.isfinite(t_off):
-            t_off = prof.end_time_s
+        t_off = prof.time_at_position(s_off) if math.isfinite(s_off) else math.nan
         loc = self.locator
-        fix = loc.resolve(s_on, self.path.position_m(s_on), self.path.position_m(s_off))
-        t_act = t_off + self.reaction_s
-        p0, v0, a0 = self._task_state(prof, t_act)
+        if math.isfinite(t_off):
+            p_off = self.path.position_m(s_off)
+            t_act = t_off + self.reaction_s
+            p0, v0, a0 = self._task_state(prof, t_act)
+        else:  # the search came to rest with the coin still seen: on along its end tangent
+            s_end, _, _ = prof.state_at(prof.end_time_s)
+            start, _, _ = self._task_state(prof, prof.end_time_s)
+            goal = search_extension_m(self.path, s_end, loc.r_m, loc.h_m)
+            ext = self.straight.trajectory(start, (0.0, 0.0), (0.0, 0.0), goal)
+            _grow(box, ext)
+            t_ext = self._first_edge_s(ext, float(ext.duration), coin, True)
+            if not math.isfinite(t_ext):
+                return LocatePrediction(s_on, nan, t_on, nan, LocateStep.RETURN, nan, nan)
+            (x, y), _, _ = ext.at_time(t_ext)
+            p_off, s_off = (x, y), s_end
+            t_off = _ceil_period(prof.end_time_s, self.period_s) + t_ext
+            tr = min(t_ext + self.reaction_s, float(ext.duration))
+            t_act = t_off - t_ext + tr
+            (px, py), (vx, vy), (ax, ay) = ext.at_time(tr)
+            p0, v0, a0 = (px, py), (vx, vy), (ax, ay)
+        fix = loc.resolve(s_on, self.path.position_m(s_on), p_off)
         if fix.step is LocateStep.RETURN:
             traj = self.straight.trajectory(p0, v0, a0, coin)
             _grow(box, traj)
@@ -437,6 +451,16 @@ def _grow(box: list[float] | None, traj: Trajectory) -> None:
         (x, y), _, _ = traj.at_time(float(ts))
         box[0], box[1] = min(box[0], x), min(box[1], y)
         box[2], box[3] = max(box[2], x), max(box[3], y)
+
+
+def search_extension_m(path: Path, s_m: float, r_m: float, h_m: float) -> Point:
+    """Where LOCATE goes on to when the search came to rest at s_m with the coin still seen:
+    2·(r + h) on along the path's tangent there (the coin is within r + h, so its falling
+    edge comes on the way)."""
+    p, t, k = np.empty(2), np.empty(2), np.empty(2)
+    path.eval(s_m, p, t, k)
+    d = 2.0 * (r_m + h_m)
+    return float(p[0] + d * t[0]), float(p[1] + d * t[1])
 
 
 def locate_extensions_m(r_m: float, h_m: float, margin_m: float = 0.002) -> tuple[float, float]:

@@ -127,3 +127,21 @@ def test_the_mcap_scene_shows_the_chord_and_the_estimate(tmp_path: Path) -> None
     assert abs(est[0] - coin[0]) < 1e-3 and abs(est[1] - coin[1]) < 1e-3
     assert "cross_edge_m" in last and float(last["chord_m"]) > 0.02
     assert len(locs[-1]["spheres"]) >= 5 and locs[-1]["lines"]
+
+
+@pytest.mark.timeout(300)
+def test_a_coin_still_seen_where_the_search_ends_is_located_on_along_its_end() -> None:
+    """configs/raster.toml's rectangle at coverage spacing is one pass: a coin near its end
+    is still under the sensor when the search comes to rest; LOCATE goes on along the end
+    tangent to the falling edge (planner.chord_locate.search_extension_m), then over it."""
+    pc = replace(CFG.path, raster_spacing_m=0.0, raster_lead_in_m=0.0, raster_locate="chord")
+    cfg = replace(CFG, path=pc)
+    ap = plan_area(cfg)
+    assert ap.path.passes == 1 and ap.model is not None
+    coin = (0.047, 0.4063)
+    pr = ap.model.predict(ap.profile, coin)
+    assert pr.s_off_m == pytest.approx(ap.profile.state_at(ap.profile.end_time_s)[0])
+    res = run_area_trial(TrialRequest(policy="optimal", coin_s_m=0.0, config=cfg), coin)
+    assert res.found, res.stop_message
+    assert res.final_error_m is not None and res.final_error_m < 0.001
+    assert res.total_time_s == pytest.approx(pr.total_s, rel=0.02)
