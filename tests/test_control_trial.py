@@ -268,11 +268,17 @@ def test_at_rest_with_the_sensor_on_but_off_the_coin_is_its_own_outcome(
     sim_bus: BusSpec,
 ) -> None:
     """A miscalibrated sensing offset (10 mm too short) leaves the arm at rest with the
-    sensor on, 10 mm from the coin: that is not "at rest over the coin"."""
+    sensor on, 10 mm from the coin: that is not "at rest over the coin". The coin at 35 mm is
+    detected slowly (0.28 m/s): the return stops before the falling edge, which would
+    otherwise give the estimate from both edges, whatever the offset (issue 25: at 0.3 m the
+    same miscalibration ends over the coin)."""
     from dataclasses import replace
 
     cfg = replace(CFG, control=replace(CFG.control, detect_offset_m=0.005))
-    r = run_trial(TrialRequest("optimal", 0.3, Pacing.LOCKSTEP, cfg, bus=sim_bus))
+    fast = run_trial(TrialRequest("optimal", 0.3, Pacing.LOCKSTEP, cfg, bus=sim_bus))
+    assert fast.stop_reason is StopReason.COMPLETED_FOUND, fast.stop_message
+    assert fast.coin_estimate_m is not None and abs(fast.coin_estimate_m - 0.3) < 0.001
+    r = run_trial(TrialRequest("optimal", 0.035, Pacing.LOCKSTEP, cfg, bus=sim_bus))
     assert r.final_error_m is not None and r.final_error_m > cfg.control.found_tolerance_m
     assert r.stop_reason is StopReason.COMPLETED_OFF_TARGET, r.stop_message
     assert not r.found and r.exit_code == 1
