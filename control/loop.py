@@ -18,18 +18,23 @@ The phases (:class:`~control.phases.LoopPhase`) and their transitions
 (:data:`~control.phases.TRANSITIONS`, the one table; docs/ARCHITECTURE.md has it as a table)::
 
     HANDOVER  feedback -> SEARCH; fault -> STOP
-    SEARCH    detected -> RETURN; at target (end of the search) -> SETTLE; fault -> BRAKE
+    SEARCH    detected -> RETURN; chord open -> LOCATE; at target (end of the search) ->
+              SETTLE; fault -> BRAKE
+    LOCATE    located -> RETURN; side unknown -> CROSS; fault -> BRAKE
+    CROSS     located -> RETURN; fault -> BRAKE
     RETURN    at target -> SETTLE; fault -> BRAKE
     SETTLE    settled -> STOP; fault -> BRAKE
     BRAKE     settled or brake over -> STOP
     any       hard fault (or any fault when nothing can brake) -> STOP
 
 HANDOVER (from bring-up): zero torque and no trial clock until both drives have reported
-once. SEARCH follows the search profile and turns a rising edge into a coin estimate.
-RETURN streams the return to the estimate. SETTLE holds until at rest: over the coin
-(sensor on) -> COMPLETED_FOUND, else NOT_FOUND; a dry run (:mod:`control.actuator`) ->
-DRY_RUN. BRAKE is a controlled stop (the reference
-brakes to rest). STOP ends the loop. Within one cycle the phase's own event comes first,
+once. SEARCH follows the search profile and turns a rising edge into a coin estimate, or
+in an area search located by the chord opens the chord: LOCATE and CROSS
+(:mod:`control.locate`) fix the coin from its edges. RETURN streams the return to the
+estimate (on the line, a falling edge on the way refines it). SETTLE holds until at rest:
+over the coin (sensor on) -> COMPLETED_FOUND, else NOT_FOUND; a dry run
+(:mod:`control.actuator`) -> DRY_RUN. BRAKE is a controlled stop (the reference brakes to
+rest). STOP ends the loop. Within one cycle the phase's own event comes first,
 then faults, then at rest.
 
 Nothing in the cycle raises or formats text: faults latch a :class:`~control.safety.StopReason`
@@ -45,7 +50,6 @@ import contextlib
 import math
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 
 import can
 import numpy as np
@@ -54,12 +58,13 @@ from control.actuator import DRY_RUN_NOTE, Actuator, TorqueActuator
 from control.bus_watch import BusWatch
 from control.computed_torque import ComputedTorque, CtStatus
 from control.feedback import Feedback, detect_latency_s, torque_codecs
+from control.locate import ChordSteps, EdgePoints
+from control.outcome import LoopOutcome
 from control.pacing import (
     Pacer,
     Pacing,
     RealtimeContext,
     StopRequest,
-    timing_stats_us,
 )
 from control.phases import Event, LoopPhase, next_phase
 from control.reference import Phase, ReferenceStreamer
@@ -71,48 +76,12 @@ from drivers.foreign import guard_bus
 from drivers.link import link_failure
 from drivers.robot import Robot
 from drivers.units import DriveUnits
+from planner.chord_locate import ChordLocator
 
 __all__ = ["ControlLoop", "LoopOutcome", "Pacing"]
 
 
 _SINGULAR = int(CtStatus.SINGULAR)
-
-
-@dataclass
-class LoopOutcome:
-    """What the loop measured (arrays are trimmed to ``cycles``)."""
-
-    reason: StopReason
-    message: str
-    cycles: int
-    detect_cycle: int  #: cycle of the rising edge, -1 when none
-    settle_cycle: int  #: first cycle of the final at-rest window, -1 when none
-    coin_estimate_m: float
-    handover_sva: tuple[float, float, float]
-    return_duration_s: float
-    max_tracking_error_m: float
-    deadline_misses: int
-    bad_frames: int
-    final_x_m: tuple[float, float]
-    final_q_rad: tuple[float, float]
-    #: per cycle: feedback complete -> torques ready to send [ns]
-    compute_ns: np.ndarray
-    #: per cycle (realtime): SYNC sent minus its deadline [ns]; 0 in lockstep
-    lateness_ns: np.ndarray
-    rt_features: tuple[str, ...]
-    #: wall-clock duration of the cycles [s]
-    wall_s: float
-    #: control period [s]
-    period_s: float
-
-    @property
-    def simulated_per_wall(self) -> float:
-        """Bus-clock seconds per wall-clock second of the loop."""
-        return self.cycles * self.period_s / self.wall_s if self.wall_s > 0 else 0.0
-
-    def stats_us(self) -> dict[str, float]:
-        """Compute time and lateness statistics [µs] (:func:`control.pacing.timing_stats_us`)."""
-        return timing_stats_us(self.compute_ns, self.lateness_ns)
 
 
 class ControlLoop:
@@ -129,6 +98,8 @@ class ControlLoop:
         pacing: REALTIME or LOCKSTEP.
         actuator: what the torques do (:mod:`control.actuator`): the real drives (default),
             or a dry run that sends zero torque and records what it would have commanded.
+        chord: an area search's chord locator (planner.chord_locate): a rising edge opens
+            LOCATE instead of the return (needs the reference's straight streamer).
     """
 
     def __init__(
@@ -142,6 +113,7 @@ class ControlLoop:
         sink: TelemetrySink | None = None,
         pacing: Pacing = Pacing.LOCKSTEP,
         actuator: Actuator | None = None,
+        chord: ChordLocator | None = None,
     ) -> None:
         self.cfg = cfg
         self.robot = robot
@@ -174,6 +146,9 @@ class ControlLoop:
         )
         self._init_send(cfg)
         self._init_cycle_state(cfg)
+        #: where the tool was at an edge; LOCATE and CROSS of an area search by the chord
+        self.edges = EdgePoints(robot, self.fb, reference, self.period_s, detect_latency_s(cfg))
+        self.chord = ChordSteps(chord, self.edges, self.fb, reference, self.sink) if chord else None
 
     def _init_send(self, cfg: SeekerConfig) -> None:
         """The preallocated SYNC and torque messages."""
@@ -201,8 +176,6 @@ class ControlLoop:
         #: controlled stops brake at the path's acceleration bound, the return's jerk limit
         self._brake_accel = cfg.path.accel_mps2
         self._brake_jerk = cfg.ret.jerk_mps3
-        #: lag [s] from the physical crossing to the feedback sample paired with its edge
-        self._edge_lag_s = detect_latency_s(cfg)
         #: the sensor switches off this much farther out than it switches on [m]
         self._hysteresis_m = cfg.sensor.hysteresis_m
         self._on_at_start = False
@@ -214,6 +187,10 @@ class ControlLoop:
         self._brake_end = 0
         self._false_detection = False
         self._t_start_ns = 0
+        #: the line: the rising edge's path coordinate [m]; refine the estimate by the
+        #: falling edge (once)
+        self._s_on = 0.0
+        self._refine = False
 
     @property
     def sensor_on(self) -> bool:
@@ -334,7 +311,8 @@ class ControlLoop:
         if new is LoopPhase.SEARCH:
             self._start_cycle = cycle
         elif new is LoopPhase.RETURN:
-            self._detect_cycle = cycle
+            if self._detect_cycle < 0:  # an area search's chord opened at its rising edge
+                self._detect_cycle = cycle
             self.sink.segments(ts_ns, Phase.RETURN.value, [])
         elif new is LoopPhase.BRAKE:
             self.reference.brake(self._brake_accel, self._brake_jerk)
@@ -365,8 +343,13 @@ class ControlLoop:
         phase = self.phase
         if phase is LoopPhase.SEARCH:
             self._search(cycle, ts_ns, ref_phase)
-        elif phase is LoopPhase.RETURN and ref_phase is Phase.HOLD:
-            self._move(Event.AT_TARGET, cycle, ts_ns)
+        elif self.chord is not None and phase in (LoopPhase.LOCATE, LoopPhase.CROSS):
+            tool = (float(self.ct.tool_x_m), float(self.ct.tool_y_m))
+            event = self.chord.step(phase is LoopPhase.LOCATE, ts_ns, ref_phase, tool)
+            if event is not None:
+                self._move(event, cycle, ts_ns)
+        elif phase is LoopPhase.RETURN:
+            self._return(cycle, ts_ns, ref_phase)
         self.fb.edge_pending = self.fb.fall_pending = False  # edges count in the search only
         ct = self.ct
         settled = self._settle.update(cycle, ct.tool_x_m, ct.tool_y_m, ref_phase is Phase.HOLD)
@@ -394,26 +377,31 @@ class ControlLoop:
                 # the reference takes "detection point + offset": hand it the point that
                 # puts its estimate at the falling edge minus the offset and the hysteresis
                 offset = self.reference.detect_offset_m
-                estimate = self._edge_s(fb.fall_sync) - offset - self._hysteresis_m
+                estimate = self.edges.s(fb.fall_sync) - offset - self._hysteresis_m
                 # the coin lies on the search interval, which starts at s = 0
                 if self.reference.detect(max(estimate, 0.0) - offset):
                     self._move(Event.DETECTED, cycle, ts_ns)
-        elif fb.edge_pending and self.reference.detect(self._edge_s(fb.edge_sync)):
-            self._move(Event.DETECTED, cycle, ts_ns)
+        elif fb.edge_pending and self.chord is not None:
+            self._detect_cycle = cycle
+            self._move(self.chord.open(self.edges.s(fb.edge_sync), fb.edge_sync), cycle, ts_ns)
+        elif fb.edge_pending:
+            s_on = self.edges.s(fb.edge_sync)
+            if self.reference.detect(s_on):
+                self._s_on = s_on
+                self._refine = not self.reference.straight_active
+                self._move(Event.DETECTED, cycle, ts_ns)
 
-    def _edge_s(self, edge_sync: int) -> float:
-        """The tool's path coordinate [m] at an edge paired with motion sample ``edge_sync``.
-
-        The measured (not predicted) tool position, taken back to the SYNC whose frames
-        carried the edge and then by the sensor's own lag, back along the reference:
-        s(t - lag) = s - v·lag + a·lag²/2."""
-        ref = self.reference
-        fb = self.fb
-        xm, ym = self.robot.tool_position((fb.q_rad[0], fb.q_rad[1]))
-        s_meas = ref.path_coordinate(xm, ym)
-        lag_s = max(fb.sample_sync[0] - edge_sync, 0) * self.period_s
-        lag_s += self._edge_lag_s
-        return s_meas - lag_s * (float(ref.sva[1]) - 0.5 * float(ref.sva[2]) * lag_s)
+    def _return(self, cycle: int, ts_ns: int, ref_phase: Phase) -> None:
+        """RETURN: at target -> SETTLE. On the line, a falling edge while the return still
+        moves on past the coin gives the estimate from both edges, (s_on + s_off)/2 − h/2
+        (the sensing radius drops out), taken when it does not make the return longer."""
+        if ref_phase is Phase.HOLD:
+            self._move(Event.AT_TARGET, cycle, ts_ns)
+        elif self._refine and self.fb.fall_pending:
+            self._refine = False
+            s_off = self.edges.s(self.fb.fall_sync)
+            both = 0.5 * (self._s_on + s_off) - 0.5 * self._hysteresis_m
+            self.reference.retarget(both)
 
     def _ends(self, cycle: int, ts_ns: int, settled: bool) -> None:
         """Faults, at rest and the brake's end, in this order of precedence."""

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 import numpy.typing as npt
 
+from control.feedback import detect_latency_s
 from control.path_setup import (
     RADIUS_OPTIMAL,
     Box,
@@ -34,6 +35,7 @@ from control.path_setup import (
 )
 from drivers.config import PathConfig, SeekerConfig
 from drivers.errors import ConfigError, TrialError
+from planner.chord_locate import ChordLocator, ErrorBounds, LocateModel, error_bounds_m
 from planner.cost import total_time_s
 from planner.density import Density
 from planner.errors import PlanningError
@@ -59,8 +61,6 @@ XY = tuple[float, float]
 
 #: detection instants sampled by the runout check
 RUNOUT_SAMPLES = 101
-#: the search paths a trial runs (polyline: planned by ``seeker plan --path polyline`` only)
-TRIAL_PATHS = ("line", "raster")
 #: spacing of the path points a recording shows of an area plan (every pass) [m]
 SCENE_POINT_SPACING_M = 0.002
 #: path points a recording shows at least
@@ -130,6 +130,8 @@ class LinePlan:
     #: no 2-D estimator and no straight return: the return runs back along the path
     locator: ClassVar[CoinLocator | None] = None
     straight: ClassVar[StraightReturn | None] = None
+    #: the coin is not located by the chord (control.locate): the edges lie on the path
+    chord: ClassVar[ChordLocator | None] = None
 
     policy: str
     path: Path
@@ -280,6 +282,21 @@ class AreaPlan:
     runout_m: float = 0.0
     #: box (x_min, y_min, x_max, y_max) [m] of the path and every possible return
     motion_box_m: Box = (0.0, 0.0, 0.0, 0.0)
+    #: path.raster_locate = "chord": the chord locator, the model of its manoeuvre (the
+    #: predictions) and its stated error bounds; None for "first-edge" (``locator`` alone)
+    chord: ChordLocator | None = None
+    model: LocateModel | None = None
+    bounds: ErrorBounds | None = None
+
+    @property
+    def raster_locate(self) -> str:
+        """How the coin is located (path.raster_locate): "chord" or "first-edge"."""
+        return "chord" if self.chord is not None else "first-edge"
+
+    @property
+    def locate_error_bound_m(self) -> float:
+        """The stated worst-case error [m] of the coin estimate (before the settling)."""
+        return self.bounds.worst_m if self.bounds is not None else self.locator.worst_error_m
 
     def default_coin(self, seed: int) -> CoinInPlane:
         """The coin of a trial that names none: uniform over the rectangle from ``seed``."""
@@ -326,8 +343,12 @@ class AreaPlan:
 
     def predicted_times_s(self, coin_xy_m: tuple[float, float]) -> tuple[float, float, float]:
         """(detection arc length [m], detection time [s], total time [s]) for the coin at
-        coin_xy_m with the straight return to the locator's estimate; NaNs when never
+        coin_xy_m: with the chord, the manoeuvre of :class:`planner.chord_locate.LocateModel`;
+        else the straight return to the first-edge locator's estimate; NaNs when never
         detected."""
+        if self.model is not None:
+            pr = self.model.predict(self.profile, coin_xy_m)
+            return pr.s_on_m, pr.t_on_s, pr.total_s
         s_det = self.geometry.first_detection_m(coin_xy_m)
         if not math.isfinite(s_det):
             return math.nan, math.nan, math.nan
@@ -356,7 +377,8 @@ class AreaPlan:
         return {
             "path_points_m": self.path.points_m(n).tolist(),
             "path_kind": self.kind.value,
-            "locate_error_bound_m": self.locator.worst_error_m,
+            "locate_error_bound_m": self.locate_error_bound_m,
+            "raster_locate": self.raster_locate,
         }
 
     def result_fields(self, coin_xy_m: XY) -> dict[str, object]:
@@ -368,7 +390,8 @@ class AreaPlan:
         """Fields of ``seeker trial``'s result beyond the trial's own: the raster's."""
         return {
             "path": self.kind.value,
-            "locate_error_bound_m": self.locator.worst_error_m,
+            "locate_error_bound_m": self.locate_error_bound_m,
+            "raster_locate": self.raster_locate,
             "raster_passes": self.path.passes,
             "raster_spacing_m": self.path.spacing_m,
         }
@@ -376,10 +399,18 @@ class AreaPlan:
     def summary_text(self) -> str:
         """A line about the raster for the text result."""
         return (
-            f"{self.path.passes} passes {self.path.spacing_m * 1000:.2f} mm apart; one edge "
-            f"locates the coin to {self.locator.worst_error_m * 1000:.2f} mm (worst case); the "
-            f"returns reach {self.runout_m * 1000:.1f} mm past the path"
+            f"{self.path.passes} passes {self.path.spacing_m * 1000:.2f} mm apart; "
+            f"{_HOW[self.raster_locate]} locates the coin to "
+            f"{self.locate_error_bound_m * 1000:.2f} mm (worst case); the returns reach "
+            f"{self.runout_m * 1000:.1f} mm past the path"
         )
+
+
+#: how an area trial locates the coin (path.raster_locate), in words
+_HOW = {
+    "chord": "the chord (and a cross move when the side is unknown)",
+    "first-edge": "one edge",
+}
 
 
 #: coins drawn from the prior to tabulate the density of the first detection along the path
@@ -411,7 +442,7 @@ def plan_area(cfg: SeekerConfig) -> AreaPlan:
     every possible return (TrialError when the optimizer cannot plan it)."""
     pc, rc = cfg.path, cfg.ret
     radius = cfg.sensor.sensing_radius_m
-    path = path_from_config(pc, radius)
+    path = path_from_config(cfg)
     if not isinstance(path, RasterPath):
         raise TrialError(
             f'path.kind {pc.kind!r}: a coin anywhere in an area needs path.kind = "raster"'
@@ -442,10 +473,56 @@ def plan_area(cfg: SeekerConfig) -> AreaPlan:
         radius,
     )
     coins = random_coins_m(pc.raster_origin_m, pc.raster_size_m, ENVELOPE_SAMPLES, DENSITY_SEED)
-    (x0, y0), (w, h) = pc.raster_origin_m, pc.raster_size_m
-    corners = [(x, y) for x in (x0, x0 + w) for y in (y0, y0 + h)]
-    box, runout = return_envelope_m(ap, np.array(coins + corners))
+    coins += rectangle_test_coins_m(pc.raster_origin_m, pc.raster_size_m)
+    if pc.raster_locate == "chord":
+        ap = with_chord(ap, cfg)
+        box, runout = chord_envelope_m(ap, coins)
+    else:
+        box, runout = return_envelope_m(ap, np.array(coins))
     return replace(ap, runout_m=runout, motion_box_m=box)
+
+
+def with_chord(ap: AreaPlan, cfg: SeekerConfig) -> AreaPlan:
+    """The area plan located by the chord (path.raster_locate = "chord"): its locator, the
+    model of its manoeuvre (the predictions, dated by the sensor's latency) and the stated
+    error bounds."""
+    pc, radius, hyst = cfg.path, cfg.sensor.sensing_radius_m, cfg.sensor.hysteresis_m
+    period = cfg.control.period_ns / 1e9
+    try:
+        chord = ChordLocator(ap.path, radius, hyst, pc.raster_origin_m, pc.raster_size_m)
+    except PlanningError as exc:
+        raise TrialError(f"cannot plan the raster trial: {exc}") from None
+    model = LocateModel(ap.path, chord, ap.straight, period, detect_latency_s(cfg), ap.geometry)
+    bounds = error_bounds_m(
+        radius,
+        hyst,
+        ap.path.spacing_m,
+        ap.profile.peak_speed_mps * period / 2.0,
+        chord.settings.cross_speed_mps * period / 2.0,
+    )
+    return replace(ap, chord=chord, model=model, bounds=bounds)
+
+
+def rectangle_test_coins_m(
+    origin_m: tuple[float, float], size_m: tuple[float, float]
+) -> list[tuple[float, float]]:
+    """The rectangle's corners and edge midpoints [m]: coins the envelope always tries."""
+    (x0, y0), (w, h) = origin_m, size_m
+    return [(x0 + fx * w, y0 + fy * h) for fx in (0.0, 0.5, 1.0) for fy in (0.0, 0.5, 1.0)]
+
+
+def chord_envelope_m(ap: AreaPlan, coins_m: list[tuple[float, float]]) -> tuple[Box, float]:
+    """(box of the path and every move after a chord, its largest excursion past the path's
+    box) [m] over the predicted trials of coins_m (the chord's returns and cross moves)."""
+    assert ap.model is not None
+    pts = ap.path.points_m(max(201, math.ceil(ap.path.length_m / BOX_POINT_SPACING_M) + 1))
+    x0, y0 = float(pts[:, 0].min()), float(pts[:, 1].min())
+    x1, y1 = float(pts[:, 0].max()), float(pts[:, 1].max())
+    box = [x0, y0, x1, y1]
+    for c in coins_m:
+        ap.model.predict(ap.profile, c, box)
+    runout = max(x0 - box[0], y0 - box[1], box[2] - x1, box[3] - y1, 0.0)
+    return (box[0], box[1], box[2], box[3]), runout
 
 
 def return_envelope_m(ap: AreaPlan, coins_m: FloatArray) -> tuple[Box, float]:
@@ -491,21 +568,6 @@ def random_coins_m(
 
 #: what a search runs
 SearchPlan = LinePlan | AreaPlan
-
-
-def search_kind(cfg: SeekerConfig, requested: str | None, option: str = "--path") -> str:
-    """The path kind a trial or campaign runs: ``requested`` (--path) or path.kind.
-
-    --path line on a configuration of another kind is refused (its line would not be the
-    one the file describes); --path raster takes the file's raster rectangle."""
-    kind = requested or cfg.path.kind
-    if kind not in TRIAL_PATHS:
-        raise ConfigError(option if requested else "path.kind", kind, "line or raster for a trial")
-    if requested == "line" and cfg.path.kind != "line":
-        raise ConfigError(
-            option, "line", f"the configuration's path.kind is {cfg.path.kind!r}; drop {option}"
-        )
-    return kind
 
 
 def plan_search(cfg: SeekerConfig, policy: str) -> SearchPlan:

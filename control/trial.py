@@ -39,6 +39,7 @@ from drivers.config import SeekerConfig
 from drivers.errors import TrialError
 from drivers.foreign import ForeignMasterError, guard_bus
 from drivers.robot import Robot
+from planner.chord_locate import ChordLocator
 from planner.localize import CoinLocator
 from planner.path_returns import StraightReturn, StraightStreamer
 from planner.paths import Path
@@ -111,6 +112,12 @@ class TrialPlan:
     def straight(self) -> StraightReturn | None:
         """The straight two-axis return of an area search (None: back along the path)."""
         return self.search.straight
+
+    @property
+    def chord(self) -> ChordLocator | None:
+        """An area search that locates the coin by the chord (control.locate: LOCATE,
+        CROSS); None: the first edge (or the line) gives the estimate."""
+        return self.search.chord
 
     def workspace_box_m(self) -> tuple[float, float, float, float]:
         """The box the workspace limit is drawn around (the margin is added by safety): the
@@ -246,7 +253,7 @@ def build_loop(
         period_s,
         cfg.control.detect_offset_m,
         straight=StraightStreamer(tp.straight, period_s) if tp.straight is not None else None,
-        locator=tp.locator,
+        locator=tp.locator if tp.chord is None else None,
     )
     ct = ComputedTorque(
         robot.model,
@@ -257,7 +264,7 @@ def build_loop(
         robot.coulomb_smoothing_rad_s,
     )
     safety = SafetyMonitor(SafetyLimits.from_config(cfg, tp.workspace_box_m()))
-    return ControlLoop(cfg, robot, bus, reference, ct, safety, sink, pacing, actuator)
+    return ControlLoop(cfg, robot, bus, reference, ct, safety, sink, pacing, actuator, tp.chord)
 
 
 def run_controller(

@@ -15,7 +15,7 @@ def run(args: argparse.Namespace) -> int:
     if Path(args.dir).is_file() or args.dir.endswith(".mcap"):
         outcome = make_trial_report(args.dir)
     else:
-        outcome = make_report(args.dir, target_index=args.target)
+        outcome = make_report(args.dir, target_index=args.target, compare=args.compare)
     if outcome.incomplete:
         print(f"seeker report: {outcome.incomplete}", file=sys.stderr)
     print(outcome.table_md)

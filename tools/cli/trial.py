@@ -17,7 +17,8 @@ import sys
 from dataclasses import replace
 
 from control.loop import Pacing
-from control.plans import Coin, CoinInPlane, CoinOnPath, SearchPlan, search_kind
+from control.path_setup import search_kind
+from control.plans import Coin, CoinInPlane, CoinOnPath, SearchPlan
 from control.trial import TrialPlan, plan_trial
 from drivers.errors import ConfigError, TrialError
 from drivers.robot import load_robot

@@ -36,7 +36,7 @@ from control.actuator import actuator_for
 from control.loop import LoopOutcome, Pacing
 from control.plans import Coin
 from control.safety import StopReason, judge_final_error
-from control.telemetry import LogLevel, TelemetrySink
+from control.telemetry import LocateRecord, LogLevel, TelemetrySink
 from control.trial import TrialPlan, plan_trial, run_controller
 from drivers.bus import BusSpec, open_bus, socketcand_spec
 from drivers.cia301 import connect_network, release_network, resume_network
@@ -335,6 +335,10 @@ class TeeSink:
     def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
         self.a.sensor_edge(ts_ns, active, device_time_us, s_ref_m)
         self.b.sensor_edge(ts_ns, active, device_time_us, s_ref_m)
+
+    def locate(self, ts_ns: int, rec: LocateRecord) -> None:
+        self.a.locate(ts_ns, rec)
+        self.b.locate(ts_ns, rec)
 
     def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
         self.a.event(ts_ns, level, text)
