@@ -11,8 +11,10 @@ Modules (one concept each):
   :class:`~control.safety.SafetyMonitor`;
 - :mod:`control.bringup`: CANopen bring-up and shutdown (:class:`~control.bringup.BringUp`);
 - :mod:`control.loop`: the cycle as a phase machine (:class:`~control.loop.ControlLoop`,
-  :class:`~control.loop.LoopOutcome`); :mod:`control.phases`: its phases and the one
+  :class:`~control.outcome.LoopOutcome`); :mod:`control.phases`: its phases and the one
   transition table (:class:`~control.phases.LoopPhase`, :data:`~control.phases.TRANSITIONS`);
+  :mod:`control.locate`: where the tool was at an edge, and LOCATE and CROSS of an area
+  search located by the chord; :mod:`control.outcome`: what the loop measured;
 - :mod:`control.pacing`: realtime or lockstep SYNC (:class:`~control.pacing.Pacing`,
   :class:`~control.pacing.Pacer`), the real-time measures of a trial and the controlled stop
   Ctrl-C/SIGTERM request (:class:`~control.pacing.StopRequest`);
@@ -22,6 +24,7 @@ Modules (one concept each):
 - :mod:`control.plans`: what a search runs — a :class:`~control.plans.LinePlan` or an
   :class:`~control.plans.AreaPlan`, told apart once by :func:`~control.plans.plan_search` —
   and the typed coin (:class:`~control.plans.CoinOnPath`, :class:`~control.plans.CoinInPlane`);
+  :mod:`control.area_expect`: an area plan's one expected total time;
 - :mod:`control.trial`: the one plan path of a trial (:func:`~control.trial.plan_trial`:
   configuration + robot + policy + coin → :class:`~control.trial.TrialPlan`), then run it over
   a bus (:func:`~control.trial.run_controller`);

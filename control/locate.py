@@ -1,4 +1,6 @@
-"""LOCATE and CROSS: an area search that locates the coin by its chord (issue 25).
+"""Where the tool was at a sensor edge (:class:`EdgePoints`, the loop's path coordinate and
+point of an edge), and LOCATE and CROSS: an area search that locates the coin by its chord
+(:class:`ChordSteps`, issue 25).
 
 A rising edge of the search opens the chord (:meth:`ChordSteps.open`); LOCATE stays on the
 search profile to the falling edge, then fixes the coin from both edges
