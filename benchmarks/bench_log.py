@@ -37,7 +37,7 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
-from control.plans import CoinOnPath  # noqa: E402
+from control.coins import CoinOnPath  # noqa: E402
 from control.telemetry import CycleRecord, NullSink, TelemetrySink  # noqa: E402
 from drivers.config import SeekerConfig  # noqa: E402
 from tools.foxglove.arm_frames import ArmFrames  # noqa: E402

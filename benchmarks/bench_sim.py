@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT))
 
 import can  # noqa: E402
 
-from control.plans import CoinOnPath  # noqa: E402
+from control.coins import CoinOnPath  # noqa: E402
 from drivers.config import SeekerConfig  # noqa: E402
 from drivers.robot import load_robot  # noqa: E402
 from sim.arm import ArmSim  # noqa: E402

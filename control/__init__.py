@@ -22,8 +22,9 @@ Modules (one concept each):
 - :mod:`control.settle`: at-rest detection over a window of cycles;
 - :mod:`control.actuator`: what the torques do — the drives, or a dry run;
 - :mod:`control.plans`: what a search runs — a :class:`~control.plans.LinePlan` or an
-  :class:`~control.plans.AreaPlan`, told apart once by :func:`~control.plans.plan_search` —
-  and the typed coin (:class:`~control.plans.CoinOnPath`, :class:`~control.plans.CoinInPlane`);
+  :class:`~control.plans.AreaPlan`, told apart once by :func:`~control.plans.plan_search`;
+  :mod:`control.coins`: the typed coin (:class:`~control.coins.CoinOnPath`,
+  :class:`~control.coins.CoinInPlane`) and where a plan places it;
   :mod:`control.area_expect`: an area plan's one expected total time;
 - :mod:`control.trial`: the one plan path of a trial (:func:`~control.trial.plan_trial`:
   configuration + robot + policy + coin → :class:`~control.trial.TrialPlan`), then run it over

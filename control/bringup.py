@@ -59,6 +59,7 @@ from drivers.cia402 import (
 )
 from drivers.config import DriveConfig, SeekerConfig
 from drivers.errors import BringUpError, DeviceError, IdentityMismatchError
+from drivers.link import link_failure
 from drivers.nmt import NmtCommand
 from drivers.pdo import PdoCodec
 from drivers.probe import FindingKind, check_nodes, refusals
@@ -75,6 +76,8 @@ SHUTDOWN_SYNCS = 1500
 REST_SPEED_RAD_S = 0.01
 #: how long one shutdown SYNC waits for the drives' motion TPDOs [s]
 REST_WAIT_S = 0.02
+#: at most this many frames read per shutdown SYNC (a flood of other traffic cannot hold it)
+REST_MAX_FRAMES = 256
 #: wait after an NMT command for the node to act on it [s]
 NMT_SETTLE_S = 0.02
 
@@ -106,6 +109,8 @@ class BringUp:
         self.nodes: dict[int, Device] = {}
         self.started = False
         self._shut = False
+        #: what failed when shutdown lost the bus (the drives may still be enabled), else None
+        self.shutdown_failure: str | None = None
         #: the sensor's logical state read at bring-up (a coin already under it)
         self.sensor_on_at_start = False
         d0, d1 = cfg.drives
@@ -335,6 +340,7 @@ class BringUp:
             self._nmt_all(NmtCommand.ENTER_PRE_OPERATIONAL)
             self._log("drives disabled (quick stop, disable voltage), NMT pre-operational")
         except (can.CanError, OSError, ValueError) as exc:
+            self.shutdown_failure = link_failure(self.bus) or str(exc)
             self._log(f"shutdown: bus error {exc}", LogLevel.ERROR)
 
     def _until_at_rest(self) -> None:
@@ -350,7 +356,11 @@ class BringUp:
             self._sync()
             speeds = [float("inf"), float("inf")]
             end = time.monotonic() + self._rest_wait_s
-            while time.monotonic() < end and float("inf") in speeds:
+            # past the wait, what has already arrived still counts (recv(0)): how many SYNCs
+            # the stop takes must not depend on whether this thread had the CPU (issue 23)
+            for _ in range(REST_MAX_FRAMES):
+                if float("inf") not in speeds:
+                    break
                 msg = self.bus.recv(max(end - time.monotonic(), 0.0))
                 if msg is None:
                     break

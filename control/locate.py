@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from control.feedback import Feedback
 from control.phases import Event
-from control.reference import Phase, ReferenceStreamer
+from control.reference import LoopReference, Phase, ReferenceStreamer
 from control.telemetry import LocateRecord, LogLevel, TelemetrySink
 from drivers.robot import Robot
 from planner.chord_locate import ChordFix, ChordLocator, LocateStep, search_extension_m
@@ -37,7 +37,7 @@ class EdgePoints:
         self,
         robot: Robot,
         fb: Feedback,
-        reference: ReferenceStreamer,
+        reference: LoopReference,
         period_s: float,
         lag_s: float,
     ) -> None:

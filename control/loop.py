@@ -67,13 +67,13 @@ from control.pacing import (
     StopRequest,
 )
 from control.phases import Event, LoopPhase, next_phase
-from control.reference import Phase, ReferenceStreamer
+from control.reference import LoopReference, Phase, ReferenceStreamer
 from control.safety import SafetyMonitor, StopReason
 from control.settle import SettleWindow
 from control.telemetry import CycleRecord, LogLevel, NullSink, TelemetrySink
 from drivers.config import SeekerConfig
 from drivers.foreign import guard_bus
-from drivers.link import link_failure
+from drivers.link import check_link
 from drivers.robot import Robot
 from drivers.units import DriveUnits
 from planner.chord_locate import ChordLocator
@@ -91,7 +91,8 @@ class ControlLoop:
         cfg: the configuration (drives, sensor, control).
         robot: the controller's arm model (the measured tool position at an edge).
         bus: the python-can bus (nobody else may read it while the loop runs).
-        reference: the reference streamer (profile, path, return).
+        reference: the reference (:class:`~control.reference.LoopReference`): a trial's
+            search and return, or a joint-space trajectory.
         controller: the computed-torque law.
         safety: the safety monitor (limits already set).
         sink: telemetry (non-blocking).
@@ -107,7 +108,7 @@ class ControlLoop:
         cfg: SeekerConfig,
         robot: Robot,
         bus: can.BusABC,
-        reference: ReferenceStreamer,
+        reference: LoopReference,
         controller: ComputedTorque,
         safety: SafetyMonitor,
         sink: TelemetrySink | None = None,
@@ -148,7 +149,11 @@ class ControlLoop:
         self._init_cycle_state(cfg)
         #: where the tool was at an edge; LOCATE and CROSS of an area search by the chord
         self.edges = EdgePoints(robot, self.fb, reference, self.period_s, detect_latency_s(cfg))
-        self.chord = ChordSteps(chord, self.edges, self.fb, reference, self.sink) if chord else None
+        self.chord: ChordSteps | None = None
+        if chord is not None:
+            if not isinstance(reference, ReferenceStreamer):
+                raise TypeError("an area search's chord needs a ReferenceStreamer reference")
+            self.chord = ChordSteps(chord, self.edges, self.fb, reference, self.sink)
 
     def _init_send(self, cfg: SeekerConfig) -> None:
         """The preallocated SYNC and torque messages."""
@@ -182,6 +187,8 @@ class ControlLoop:
         self._settle = SettleWindow(c.settle_cycles, c.settle_speed_mps, self.period_s)
         self._reason: StopReason | None = None
         self._max_err = 0.0
+        self._sum_err2 = 0.0  # [m²] over the cycles that tracked (for the RMS)
+        self._err_cycles = 0
         self._detect_cycle = -1
         self._start_cycle = -1
         self._brake_end = 0
@@ -261,11 +268,9 @@ class ControlLoop:
         #: is, the falling edge will (SEARCH goes on until the sensor switches off)
         self._on_at_start = self.fb.sensor_on
         ref = self.reference
-        self.sink.segments(0, Phase.SEARCH.value, [s.to_dict() for s in ref.profile.segments])
+        self.sink.segments(0, Phase.SEARCH.value, ref.segment_dicts())
         self.sink.event(
-            0,
-            LogLevel.INFO,
-            f"trial started: {self.pacing.value} pacing, policy {ref.profile.policy}",
+            0, LogLevel.INFO, f"trial started: {self.pacing.value} pacing, policy {ref.label}"
         )
         if self.actuator.dry_run:
             self.sink.event(0, LogLevel.WARNING, DRY_RUN_NOTE)
@@ -465,6 +470,8 @@ class ControlLoop:
         err = math.sqrt(ex * ex + ey * ey)
         if err > self._max_err:
             self._max_err = err
+        self._sum_err2 += err * err
+        self._err_cycles += 1
         # a dry run does not move: nothing to track
         self.safety.check_state(cycle, q0, q1, dq0, dq1, x, y, err if self._moves else 0.0)
         return ref_phase
@@ -532,8 +539,8 @@ class ControlLoop:
             safety.cycle_at_stop = settle_start - start if settle_start >= 0 else cycle
         self.phase = LoopPhase.STOP
         message = safety.describe(self.period_ns)
-        failure = link_failure(self.bus)
-        if reason is StopReason.BUS_ERROR and failure:  # say what failed
+        failure = check_link(self.bus) if not reason.completed else None
+        if failure:  # say what failed (a watchdog, say, after the simulator was killed)
             message = f"{message}: {failure}"
         self.sink.event(
             cycle * self.period_ns,
@@ -561,8 +568,13 @@ class ControlLoop:
             settle_cycle=self._settle.start_cycle - start if reason.completed else -1,
             coin_estimate_m=ref.coin_estimate_m,
             handover_sva=ref.handover_sva,
-            return_duration_s=float(getattr(ref.returner, "duration_s", math.nan)),
+            return_duration_s=float(
+                getattr(getattr(ref, "returner", None), "duration_s", math.nan)
+            ),
             max_tracking_error_m=self._max_err,
+            rms_tracking_error_m=math.sqrt(self._sum_err2 / self._err_cycles)
+            if self._err_cycles
+            else 0.0,
             deadline_misses=self.pacer.misses,
             bad_frames=self.fb.bad_frames,
             final_x_m=(float(ct.x_m[0]), float(ct.x_m[1])),

@@ -24,6 +24,8 @@ class LoopOutcome:
     handover_sva: tuple[float, float, float]
     return_duration_s: float
     max_tracking_error_m: float
+    #: RMS of |x_ref − x| over the tracked cycles [m]
+    rms_tracking_error_m: float
     deadline_misses: int
     bad_frames: int
     final_x_m: tuple[float, float]

@@ -18,12 +18,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from enum import StrEnum
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import numpy.typing as npt
 
+from control.coins import (
+    CoinInPlane,
+    CoinOnPath,
+    PathKind,
+    Placement,
+    check_in_rectangle,
+)
 from control.feedback import detect_latency_s
 from control.path_setup import (
     RADIUS_OPTIMAL,
@@ -36,7 +42,7 @@ from control.path_setup import (
 from drivers.config import PathConfig, SeekerConfig
 from drivers.errors import ConfigError, TrialError
 from planner.chord_locate import ChordLocator, ErrorBounds, LocateModel, error_bounds_m
-from planner.cost import total_time_s
+from planner.cost import expected_time_s, total_times_s
 from planner.density import Density
 from planner.errors import PlanningError
 from planner.localize import CoinLocator, DetectionGeometry, rectangle_support
@@ -65,50 +71,6 @@ RUNOUT_SAMPLES = 101
 SCENE_POINT_SPACING_M = 0.002
 #: path points a recording shows at least
 SCENE_POINTS = 101
-
-
-class PathKind(StrEnum):
-    """What a plan searches: a line (coin at a path coordinate) or an area (coin at a point)."""
-
-    LINE = "line"
-    RASTER = "raster"
-
-
-@dataclass(frozen=True)
-class CoinOnPath:
-    """A coin at path coordinate ``s_m`` [m] of the search interval (a line trial)."""
-
-    s_m: float
-
-    @property
-    def text(self) -> str:
-        return f"at s = {self.s_m:.4f} m"
-
-
-@dataclass(frozen=True)
-class CoinInPlane:
-    """A coin at the point (``x_m``, ``y_m``) [m] of the plane (an area trial)."""
-
-    x_m: float
-    y_m: float
-
-    @property
-    def text(self) -> str:
-        return f"at ({self.x_m:.4f}, {self.y_m:.4f}) m"
-
-
-#: where a trial's coin is; None: not given (the coin-independent plan)
-Coin = CoinOnPath | CoinInPlane | None
-
-
-@dataclass(frozen=True)
-class Placement:
-    """A coin on a plan: where the search finds it and when (times in s, distances in m)."""
-
-    coin_s_m: float  #: path coordinate (an area plan: the predicted first detection)
-    coin_xy_m: tuple[float, float]
-    predicted_total_time_s: float
-    predicted_detect_time_s: float
 
 
 # --------------------------------------------------------------------------- the line
@@ -176,13 +138,40 @@ class LinePlan:
                 "(path.search_length_m): pass --coin between 0 and the search length"
             )
         try:
-            total = total_time_s(self.profile, s, self.returns, self.offset_m)
+            total = float(self.predicted_total_times_s(s)[0])
         except PlanningError as exc:
             raise TrialError(f"cannot plan the trial: {exc}") from None
         p, t, k = np.zeros(2), np.zeros(2), np.zeros(2)
         self.path.eval(s, p, t, k)
         predicted, detect = self._predictions(s, total)
         return Placement(float(s), (float(p[0]), float(p[1])), predicted, detect)
+
+    def predicted_total_times_s(self, coins_m: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """The one model of a line trial's total time [s] for each coin position [m]: what
+        the trial predicts (``predicted_total_time_s``), the campaign's summary and the
+        report's table and Fig. 3b use. The cost model's detection plus the Ruckig return
+        from the sensing offset ahead, and for a coin under the sensor at the start (within
+        the offset of s = 0) the falling edge's time plus the return to it. PlanningError
+        for a coin off the interval."""
+        z = np.atleast_1d(np.asarray(coins_m, dtype=float))
+        totals = np.array(total_times_s(self.profile, z, self.returns, self.offset_m), float)
+        for i in np.flatnonzero(z < self.offset_m):
+            totals[i] = self._predictions(float(z[i]), float(totals[i]))[0]
+        return totals
+
+    def predicted_expected_time_s(self, nodes: int = 48) -> float:
+        """The expectation [s] of :meth:`predicted_total_times_s` over a coin uniform on the
+        search interval: the cost model's expectation with the same return and offset, its
+        first offset's worth (a coin under the sensor at the start) by the falling edge."""
+        ret, r = self.returns, self.offset_m
+        expected = expected_time_s(self.profile, return_model=ret, sensor_radius_m=r)
+        if r <= 0.0:
+            return expected
+        x, w = np.polynomial.legendre.leggauss(nodes)
+        z = 0.5 * r * (x + 1.0)
+        zero = np.zeros_like(z)
+        gap = self.predicted_total_times_s(z) - ret.times_s(zero, zero, zero, z)
+        return expected + 0.5 * r * float(np.sum(w * gap)) / self.profile.length_m
 
     def _predictions(self, coin_s_m: float, total_s: float) -> tuple[float, float]:
         """(total, detect) time [s]: the cost model's total and the rising edge's time, or for
@@ -326,13 +315,7 @@ class AreaPlan:
     def place(self, coin: CoinInPlane) -> Placement:
         """The coin at (x, y) on this plan: TrialError for a coin outside the rectangle or one
         the raster never passes close enough to."""
-        x, y = float(coin.x_m), float(coin.y_m)
-        (x0, y0), (w, h) = self.origin_m, self.size_m
-        if not (math.isfinite(x) and math.isfinite(y) and x0 <= x <= x0 + w and y0 <= y <= y0 + h):
-            raise TrialError(
-                f"coin at ({x!r}, {y!r}) m is outside the raster rectangle x {x0:g}..{x0 + w:g}, "
-                f"y {y0:g}..{y0 + h:g} m (path.raster_origin_m/raster_size_m): pass a point inside"
-            )
+        x, y = check_in_rectangle(self.origin_m, self.size_m, coin)
         s_det, t_det, total = self.predicted_times_s((x, y))
         if not math.isfinite(total):
             raise TrialError(

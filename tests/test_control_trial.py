@@ -14,8 +14,8 @@ from pathlib import Path
 import can
 import pytest
 
+from control.coins import CoinOnPath
 from control.loop import Pacing
-from control.plans import CoinOnPath
 from control.safety import StopReason
 from control.telemetry import CycleRecord, NullSink
 from drivers.bus import BusSpec, open_bus

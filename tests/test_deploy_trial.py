@@ -16,7 +16,7 @@ import can
 import pytest
 
 from control.bringup import BringUp
-from control.plans import CoinOnPath
+from control.coins import CoinOnPath
 from control.safety import StopReason
 from control.telemetry import NullSink
 from drivers.bus import open_bus, socketcand_spec

@@ -17,10 +17,10 @@ from typing import Any
 
 import pytest
 
+from control.plans import line_plan
 from control.telemetry import CycleRecord, LogLevel
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
-from planner.cost import total_time_s
 from planner.policies import plan
 from tools.campaign.run import parse_executor, run_campaign
 from tools.campaign.spec import (
@@ -43,9 +43,9 @@ POLICIES = ("optimal", "bang-bang", "certainty-equivalence")
 def fake_trial(spec: TrialSpec) -> dict[str, Any]:
     """The model's total time plus N(0, NOISE_S) noise; records the reference as MCAP."""
     L, A = CFG.path.search_length_m, CFG.path.accel_mps2
-    ret, radius = model_for(CFG)
+    _, radius = model_for(CFG)
     prof = plan(spec.policy, L, A)
-    model_s = total_time_s(prof, spec.coin_s_m, ret, radius)
+    model_s = float(line_plan(CFG, spec.policy).predicted_total_times_s(spec.coin_s_m)[0])
     rng = random.Random(spec.seed * 7 + len(spec.policy))
     measured = model_s + rng.gauss(0.0, NOISE_S)
     detect_s = prof.time_at_position(max(spec.coin_s_m - radius, 0.0))

@@ -21,8 +21,8 @@ from typing import Any
 
 import pytest
 
+from control.coins import CoinInPlane, CoinOnPath
 from control.loop import Pacing
-from control.plans import CoinInPlane, CoinOnPath
 from drivers.bus import socketcand_spec
 from drivers.config import SeekerConfig
 from drivers.validation import load_config

@@ -43,7 +43,7 @@ from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from drivers.validation import load_config
 from tools.campaign import store
-from tools.campaign.executors import TrialDone, iter_dask, iter_inline, iter_pool
+from tools.campaign.executors import TrialDone, dask_client, iter_dask, iter_inline, iter_pool
 from tools.campaign.spec import (
     CampaignError,
     CampaignPlan,
@@ -198,15 +198,25 @@ def run_campaign(
         raise ConfigError("--workers", workers, "at least 1 worker process")
     kind, address = parse_executor(executor)
     cfg = cfg if cfg is not None else load_config(plan.config_path)
-    out = _prepare_dir(out_dir, plan)
+    _check_existing_plan(str(out_dir), plan)
+    # the scheduler is reached before anything is written: a refused campaign writes nothing
+    client = dask_client(address) if kind == "dask" else None
+    try:
+        out = _prepare_dir(out_dir, plan)
+    except BaseException:
+        if client is not None:
+            client.close()
+        raise
     specs = plan.specs(out)
     if wire:
         specs = [replace(s, wire=True) for s in specs]
     todo = [s for s in specs if not is_finished(s)]
     outcome = CampaignOutcome(planned=len(specs), skipped=len(specs) - len(todo), ran=0)
+    if client is not None and not todo:
+        client.close()
     if todo:
-        if kind == "dask":
-            it = iter_dask(run_fn, todo, address)
+        if client is not None:
+            it = iter_dask(run_fn, todo, client)
         elif workers == 1:
             it = iter_inline(run_fn, todo)
         else:
@@ -237,8 +247,9 @@ def _off_target_failed(out: str, plan: CampaignPlan, outcome: CampaignOutcome) -
 
 
 def _prepare_dir(out_dir: str | Path, plan: CampaignPlan) -> str:
-    """Create DIR (a path or URL), refuse another campaign's, write campaign.json."""
+    """Refuse another campaign's DIR (a path or URL), create it, write campaign.json."""
     out = str(out_dir)
+    _check_existing_plan(out, plan)
     try:
         store.makedirs(out)
         for p in plan.policies:
@@ -248,7 +259,6 @@ def _prepare_dir(out_dir: str | Path, plan: CampaignPlan) -> str:
         raise ConfigError(
             "--out", out, f"a directory or fsspec URL we can create ({reason})"
         ) from None
-    _check_existing_plan(out, plan)
     store.write_json(store.join(out, "campaign.json"), plan.to_json())
     return out
 

@@ -11,9 +11,10 @@ import math
 from pathlib import Path
 from typing import Any
 
-from control.path_setup import return_limits, search_profile
+from control.path_setup import return_limits
+from control.plans import line_plan
 from drivers.config import SeekerConfig
-from planner.cost import expected_time_s, total_times_s
+from planner.cost import expected_time_s
 from tools.campaign import store
 from tools.campaign.spec import CampaignPlan, TrialSpec, load_results
 from tools.campaign.stats import mean_sem
@@ -76,21 +77,23 @@ def summarise(
     """Per policy statistics of the found trials and the model's numbers (see module doc).
 
     For each policy: n_trials, n_found, mean_total_time_s and sem_total_time_s (over found
-    trials), model_expected_time_s (planner.cost.expected_time_s with the controller's return
-    model and sensing radius), model_mean_at_targets_s (the model's total time averaged over
-    the same coins), ratio_to_optimal (mean / optimal's mean) with ratio_sem (paired by coin
-    and repeat), model_ratio_to_optimal, ideal_ratio_to_optimal (ideal return, no radius: the
+    trials), model_expected_time_s (the expectation over a uniform coin of the trial's own
+    prediction, control.plans.LinePlan.predicted_expected_time_s), model_mean_at_targets_s
+    (the trial's own prediction, LinePlan.predicted_total_times_s, averaged over the coins),
+    ratio_to_optimal (mean / optimal's mean) with ratio_sem (paired by coin and repeat),
+    model_ratio_to_optimal, ideal_ratio_to_optimal (ideal return, no radius: the
     paper's numbers) and paper_ratio_to_optimal.
     """
     if plan.coins_xy_m:
         return summarise_area(rows, plan, cfg)
-    ret, radius = model_for(cfg)
+    _, radius = model_for(cfg)
     found, counts = _found_by_policy(rows, plan)
-    profiles = {p: search_profile(cfg, p) for p in plan.policies}
+    plans = {p: line_plan(cfg, p) for p in plan.policies}  # the trials' own plans and model
+    profiles = {p: lp.profile for p, lp in plans.items()}
     model_expected: dict[str, float] = {}
     ideal_expected: dict[str, float] = {}
     for p, prof in profiles.items():
-        model_expected[p] = expected_time_s(prof, return_model=ret, sensor_radius_m=radius)
+        model_expected[p] = plans[p].predicted_expected_time_s()
         # the paper's J (ideal return, r = 0); none for a profile planned for a radius
         planned_r = prof.length_m - prof.search_end_m
         ideal_expected[p] = expected_time_s(prof) if planned_r <= 0.0 else math.nan
@@ -101,7 +104,7 @@ def summarise(
         coins = [z for _, z in found[p].values()]
         mean, sem = mean_sem(times)
         at_targets = (
-            float(sum(total_times_s(profiles[p], coins, ret, radius))) / len(coins)
+            float(sum(plans[p].predicted_total_times_s(coins))) / len(coins)
             if coins
             else math.nan
         )

@@ -33,6 +33,7 @@ from drivers.budget import frame_bits
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from tools.cli.args.bench import BENCHMARKS, ROOT
+from tools.cli.outputs import check_output_file
 
 BENCH_DIR = ROOT / "benchmarks"
 SECTION_TITLE = "## All benchmarks (`seeker bench`)"
@@ -472,13 +473,7 @@ def rewrite(path: Path, text: str) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    if not out.parent.is_dir():
-        raise ConfigError(
-            "--out", args.out, f"a file in an existing directory ({out.parent} is not one)"
-        )
-    if out.suffix != ".md":
-        raise ConfigError("--out", args.out, "a Markdown file name ending in .md")
+    out = Path(check_output_file("--out", args.out, (".md",)))
     names = list(ADAPTERS)
     if args.only:
         names = [n.strip() for n in args.only.split(",") if n.strip()]

@@ -3,24 +3,18 @@
 from __future__ import annotations
 
 import argparse
-import signal
-import time
-from types import FrameType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from drivers.budget import budget_from_config
 from drivers.errors import ConfigError
 from drivers.validation import load_config
 from sim.arbitration import ArbitrationSettings
 from sim.bus_server import BusServer
+from tools.cli.busopts import checked_bitrate
+from tools.cli.stop_signal import StopSignal
 
 if TYPE_CHECKING:
     from sim.bus_stats import BusStats
-
-
-
-def _interrupt(signum: int, frame: FrameType | None) -> None:
-    raise KeyboardInterrupt
 
 
 def _check_options(args: argparse.Namespace) -> None:
@@ -42,18 +36,28 @@ def run(args: argparse.Namespace) -> int:
     host = cfg.bus.host if args.host is None else args.host
     port = cfg.bus.port if args.port is None else args.port
     channel = cfg.bus.channel if args.channel is None else args.channel
-    bitrate = cfg.bus.bitrate if args.bitrate is None else args.bitrate
+    bitrate = checked_bitrate(cfg, args.bitrate)
     if not 0 <= port < 65536:
         raise ConfigError("--port", port, "a TCP port 0..65535 (0 = any free port)")
-    if bitrate <= 0:
-        raise ConfigError("--bitrate", bitrate, "a positive bitrate in bit/s, e.g. 1000000")
     _check_options(args)
     arbitration = (
         None if args.no_arbitration else ArbitrationSettings.from_config(cfg, args.max_pending)
     )
-    signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops it as cleanly as Ctrl-C
-    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:  # started in the background
-        signal.signal(signal.SIGINT, _interrupt)
+    # `kill` stops it as cleanly as Ctrl-C; the handlers only set a flag (issue 23)
+    with StopSignal() as stop:
+        return _serve(args, cfg, host, port, channel, bitrate, arbitration, stop)
+
+
+def _serve(
+    args: argparse.Namespace,
+    cfg: Any,
+    host: str,
+    port: int,
+    channel: str,
+    bitrate: int,
+    arbitration: Any,
+    stop: StopSignal,
+) -> int:
     server = BusServer(
         host=host,
         port=port,
@@ -82,13 +86,11 @@ def run(args: argparse.Namespace) -> int:
             )
         print(budget_from_config(cfg).table(), flush=True)
         server.stats()
-        try:
-            while server.running:
-                time.sleep(args.stats_interval if args.stats_interval > 0 else 0.5)
-                if args.stats_interval > 0:
-                    _print_stats(server.stats())
-        except KeyboardInterrupt:
-            pass
+        while server.running:
+            if stop.wait(args.stats_interval if args.stats_interval > 0 else 0.5):
+                break
+            if args.stats_interval > 0:
+                _print_stats(server.stats())
         if not server.running:
             print("seeker bus: the dispatch loop stopped (see the log)", flush=True)
             return 1

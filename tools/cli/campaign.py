@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import functools
 import math
-import signal
 import sys
 from collections.abc import Callable
 from dataclasses import replace
@@ -24,26 +23,20 @@ from drivers.errors import ConfigError
 from drivers.validation import load_config
 from tools.campaign.run import parse_executor, run_campaign, run_live_trial
 from tools.campaign.spec import parse_policies, plan_campaign
+from tools.cli.outputs import check_output_dir
+from tools.cli.stop_signal import interrupt_once
 from tools.foxglove.live import parse_address
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, handled as Ctrl-C."""
-
-
-def _on_sigterm(signum: int, frame: object) -> None:
-    raise Terminated
-
-
 def run(args: argparse.Namespace) -> int:
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)  # the CLI's own process only
-    try:
+    # The first SIGINT/SIGTERM interrupts the campaign (KeyboardInterrupt / Terminated);
+    # a further one cannot cut the stopping of the workers or the summaries short
+    with interrupt_once():
         return _run(args)
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def _run(args: argparse.Namespace) -> int:
+    check_output_dir("--out", args.out)
     parse_executor(args.executor)
     run_fn = _live_run_fn(args)
     cfg = load_config(args.config)

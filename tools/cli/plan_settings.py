@@ -20,8 +20,10 @@ from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from planner.density import Density
 from planner.errors import PlanningError
+from planner.names import RADIUS_OPTIMAL
 from planner.policies import check_bounds
 from planner.returns import ReturnModel, return_model
+from tools.cli.outputs import check_output_file
 
 #: the paper's problem: what ``seeker plan`` plans without --config
 PAPER = {"length_m": 1.0, "accel_mps2": 1.0, "radius_m": 0.0, "return": "ideal"}
@@ -60,6 +62,13 @@ def check_options(args: argparse.Namespace, cfg: SeekerConfig | None) -> None:
         raise ConfigError(
             "--length", args.length, f"only on a line; the {args.path} path has its own length"
         )
+    if args.solver == "closed-form" and args.policy == RADIUS_OPTIMAL:
+        raise ConfigError(
+            "--solver",
+            args.solver,
+            "numeric or auto with --policy radius-optimal (the optimizer's profile for the "
+            "sensing radius: it has no closed form)",
+        )
     ret = args.return_model or (cfg.ret.model if cfg is not None else PAPER["return"])
     if args.jerk is not None and ret != "ruckig":
         raise ConfigError("--jerk", args.jerk, "only with the Ruckig return (--return ruckig)")
@@ -69,6 +78,7 @@ def plot_file(name: str) -> str:
     """The file --plot writes: a suffix matplotlib can write, or .png added."""
     from matplotlib.figure import Figure
 
+    check_output_file("--plot", name)
     suffix = Path(name).suffix.lower().lstrip(".")
     formats = Figure().canvas.get_supported_filetypes()
     if not suffix:

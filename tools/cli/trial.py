@@ -16,15 +16,19 @@ import signal
 import sys
 from dataclasses import replace
 
+from control.coins import Coin, CoinInPlane, CoinOnPath, check_in_rectangle
 from control.loop import Pacing
 from control.path_setup import search_kind
-from control.plans import Coin, CoinInPlane, CoinOnPath, SearchPlan
+from control.plans import SearchPlan
 from control.trial import TrialPlan, plan_trial
 from drivers.errors import ConfigError, TrialError
 from drivers.robot import load_robot
 from drivers.validation import validate
 from tools.cli.busopts import config_from_args, trial_bus
-from tools.foxglove.live import serving
+from tools.cli.outputs import check_output_file
+from tools.cli.progress import working
+from tools.cli.stop_signal import interrupt_once
+from tools.foxglove.live import LiveServer, serving
 from tools.recording.recorder import Publisher
 from tools.trial.runner import TrialRequest, run_trial
 
@@ -76,9 +80,20 @@ def _text(d: dict[str, object], tp: TrialPlan) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.live is None:
-        return _run(args)
+    if args.out is not None:
+        check_output_file("--out", args.out, (".mcap",))
+    # SIGTERM stops a trial as Ctrl-C does, from its first line (issue 23); within the
+    # control loop both only request a controlled stop (control.loop.interruptible)
+    with interrupt_once():
+        return _run_live(args)
 
+
+def _run_live(args: argparse.Namespace) -> int:
+    if args.live is None:
+        if args.live_wait is not None:
+            raise ConfigError("--live-wait", args.live_wait, "only with --live")
+        return _run(args)
+    config_from_args(args)  # a bad file is refused before anyone is asked to connect
     with serving(args.live) as live:
         print(
             f"seeker trial: live view on ws://{live.address} (Foxglove: Open connection, "
@@ -86,7 +101,26 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
             flush=True,
         )
+        if args.live_wait is not None:
+            _wait_for_viewer(live, args.live_wait)
         return _run(args, live)
+
+
+def _wait_for_viewer(live: LiveServer, timeout_s: float) -> None:
+    """--live-wait: hold the trial until a viewer subscribes, at most timeout_s [s]."""
+    print(
+        f"seeker trial: waiting up to {timeout_s:g} s for a viewer to connect",
+        file=sys.stderr,
+        flush=True,
+    )
+    if live.wait_for_viewer(timeout_s):
+        print("seeker trial: viewer connected; starting", file=sys.stderr, flush=True)
+    else:
+        print(
+            f"seeker trial: no viewer within {timeout_s:g} s; starting without one",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _run(args: argparse.Namespace, live: Publisher | None = None) -> int:
@@ -95,15 +129,25 @@ def _run(args: argparse.Namespace, live: Publisher | None = None) -> int:
     if args.sim_config is not None and kind != "line":
         raise ConfigError("--sim-config", args.sim_config, "only for a trial on the line path")
     bus = trial_bus(args, cfg)
-    if args.twin and bus is not None:
+    if (args.twin or (args.sim_mass_scale, args.sim_friction_scale) != (1.0, 1.0)) and (
+        bus is not None
+    ):
         raise ConfigError(
-            "--twin", True, "the embedded simulator only: drop the bus options (-i/--port ...)"
+            "--twin/--sim-*-scale",
+            True,
+            "the embedded simulator only: drop the bus options (-i/--port ...)",
         )
-    if args.out and not args.out.endswith(".mcap"):
-        raise ConfigError("--out", args.out, "a file name ending in .mcap")
     if args.coin_xy is not None and args.coin_seed is not None:
         raise ConfigError("--coin-seed", args.coin_seed, "not with --coin-xy (it draws the coin)")
     cfg = replace(cfg, path=replace(cfg.path, kind=kind))
+    if kind == "raster":
+        if args.coin_xy is not None:  # a coin off the rectangle: one line, before the seconds
+            check_in_rectangle(
+                cfg.path.raster_origin_m, cfg.path.raster_size_m, CoinInPlane(*args.coin_xy)
+            )
+        working(
+            "trial", "planning the area search over the raster (the optimizer and every return)"
+        )
     # the search of this configuration (cached: the trial below runs this plan)
     search = plan_trial(validate(cfg), load_robot(cfg), args.policy, None).search
     req = TrialRequest(
@@ -117,6 +161,7 @@ def _run(args: argparse.Namespace, live: Publisher | None = None) -> int:
         seed=args.seed,
         sim_config_path=args.sim_config,
         twin=args.twin,
+        sim_model=(args.sim_mass_scale, args.sim_friction_scale),
     )
     result = run_trial(req, config_path=args.config, prompt=operator_prompt, live=live)
     assert result.plan is not None

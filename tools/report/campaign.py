@@ -7,8 +7,8 @@
 * ``fig3a_velocity_one_target.png``: measured (and reference) speed along the path against
   time for one coin, optimal against bang-bang, read from the trials' MCAP files (Fig. 3a);
 * ``fig3b_total_time_vs_target.png``: measured total time against coin position, every
-  policy, with the model's curves (planner.cost.total_times_s, the controller's return model
-  and detection offset) (Fig. 3b);
+  policy, with the model's curves (the trials' own prediction,
+  control.plans.LinePlan.predicted_total_times_s) (Fig. 3b);
 * ``results.md``: measured mean ± standard error against the model, and the ratios to optimal
   next to the paper's +15 % and +41 %.
 """
@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from control.path_setup import search_profile
+from control.plans import line_plan
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from drivers.validation import load_config
@@ -31,8 +32,8 @@ from planner.cost import expected_time_s, total_times_s
 from planner.policies import plan
 from tools.campaign.spec import CampaignError, CampaignPlan, load_plan, load_results
 from tools.campaign.stats import mean_sem
-from tools.campaign.summary import model_for, summarise
-from tools.recording.mcap_read import read_mcap
+from tools.campaign.summary import summarise
+from tools.recording.mcap_read import McapContents, read_mcap
 from tools.report.raster import (
     area_results_md,
     compare_profiles,
@@ -105,9 +106,10 @@ def fig1_profiles(cfg: SeekerConfig, path: Path) -> Path:
     return path
 
 
-def _series(mcap_path: str) -> tuple[list[float], list[float], list[float], float | None]:
-    """(t [s], measured speed [m/s], reference speed [m/s], detection time [s] or None)."""
-    c = read_mcap(mcap_path)
+def _series(mcap: str | McapContents) -> tuple[list[float], list[float], list[float], float | None]:
+    """(t [s], measured speed [m/s], reference speed [m/s], detection time [s] or None) of an
+    MCAP file's path, or of its contents already read."""
+    c = mcap if isinstance(mcap, McapContents) else read_mcap(mcap)
     task = c.topic("/task")
     t = [m.log_time_ns * 1e-9 for m in task]
     v_act = [float(m.data["speed_act_mps"]) for m in task]
@@ -164,19 +166,29 @@ def fig3a_one_target(out_dir: Path, plan: CampaignPlan, index: int, path: Path) 
     return path
 
 
+def model_curve(cfg: SeekerConfig, policy: str, coins_m: Any = ()) -> tuple[Any, Any]:
+    """(coin positions [m], total time [s]) of Fig. 3b's model curve of ``policy``: the
+    trial's own prediction (control.plans.LinePlan.predicted_total_times_s) on a grid over
+    the interval, with the campaign's coins and both sides of the falling-edge step at the
+    sensing offset."""
+    L = cfg.path.search_length_m
+    r = cfg.control.detect_offset_m
+    step = [x for x in (r * (1 - 1e-9), r) if 0.0 < x <= L]
+    z = np.unique(np.concatenate([np.linspace(0.0, L, 201), step, np.asarray(coins_m, float)]))
+    return z, line_plan(cfg, policy).predicted_total_times_s(z)
+
+
 def fig3b_total_times(
     rows: list[tuple[Any, dict[str, Any]]], plan: CampaignPlan, cfg: SeekerConfig, path: Path
 ) -> Path:
     """Total time against coin position with the model's curves (paper Fig. 3b)."""
     plt = _plt()
-    L = cfg.path.search_length_m
-    ret, radius = model_for(cfg)
-    z = np.linspace(0.0, L, 201)
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for p in plan.policies:
         prof = search_profile(cfg, p)
         color = COLORS.get(p, "k")
-        ax.plot(z, total_times_s(prof, z, ret, radius), color=color, lw=1.5, label=f"{p}: model")
+        z, model = model_curve(cfg, p, plan.targets_m)
+        ax.plot(z, model, color=color, lw=1.5, label=f"{p}: model")
         ax.plot(
             z,
             total_times_s(prof, z),
@@ -289,6 +301,12 @@ def make_report(
     if compare is not None and not plan.coins_xy_m:
         raise CampaignError("--compare: only for a raster campaign (Fig. 4)")
     if plan.coins_xy_m:
+        if target_index is not None:
+            raise ConfigError(
+                "--target",
+                target_index,
+                "only for a line campaign (Fig. 3a); drop it for a raster campaign",
+            )
         area = _area_report(out, plan, cfg, rows, _other_summary(compare))
         area.incomplete = _incomplete(out, plan, len(rows))
         if area.incomplete and area.results_md is not None:

@@ -134,6 +134,22 @@ def fig4_raster(
     the expected and measured mean total time of coverage spacing with the chord against
     dense spacing with the first edge alone (right). ``measured``: locate ("chord",
     "first-edge") -> measured mean total time [s] (the campaign's own, and a compared one's)."""
+    import matplotlib.pyplot as plt
+
+    fig = fig4_figure(cfg, cmp, coins_xy_m, measured)
+    fig.savefig(path, dpi=120, bbox_inches="tight")  # the legend below the axes included
+    plt.close(fig)
+    return path
+
+
+def fig4_figure(
+    cfg: SeekerConfig,
+    cmp: ProfileComparison,
+    coins_xy_m: tuple[tuple[float, float], ...] = (),
+    measured: dict[str, float] | None = None,
+) -> Any:
+    """Fig. 4 (:func:`fig4_raster`) as a matplotlib Figure (drawn; the left legend sits
+    below the x label)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -158,7 +174,7 @@ def fig4_raster(
         f"raster: {ap.path.passes} passes, {ap.path.spacing_m * 1000:.1f} mm apart, "
         f"{ap.path.length_m:.2f} m"
     )
-    ax0.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=3)
+    legend = ax0.legend(fontsize=7, loc="upper center", ncol=3)
     s = np.linspace(0.0, ap.path.length_m, 4000)
     ax1.plot(s, np.minimum(ap.speed_limit(s), 2.0), color="0.6", lw=0.8, label="speed limit")
     for prof, label, color, j in (
@@ -190,9 +206,18 @@ def fig4_raster(
     ax2.set_title("localisation: chord vs dense first edge", fontsize=9)
     ax2.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    _below_xlabel(fig, ax0, legend)
+    return fig
+
+
+def _below_xlabel(fig: Any, ax: Any, legend: Any) -> None:
+    """Put ``legend`` just under the x label of ``ax`` (it clipped the label when placed at
+    a fixed offset below the axes)."""
+    fig.canvas.draw()
+    label = ax.xaxis.label.get_window_extent()
+    bottom = ax.transAxes.inverted().transform((0.0, label.y0))[1]
+    legend.set_bbox_to_anchor((0.5, bottom - 0.02), transform=ax.transAxes)
+    fig.canvas.draw()
 
 
 def _finite(x: Any) -> float | None:

@@ -27,7 +27,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--bitrate",
         type=at.int_in(1, 10_000_000, "1000000"),
         default=None,
-        help="nominal bitrate in bit/s (default 1000000)",
+        help="nominal bitrate in bit/s: 125000, 250000, 500000, 800000 or 1000000 (default "
+        "bus.bitrate of --config, 1000000)",
     )
     parser.add_argument(
         "--stats-interval",

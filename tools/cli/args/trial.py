@@ -7,6 +7,7 @@ from typing import Any
 
 from tools.cli import argtypes as at
 from tools.cli.args.bus_options import add_bus_arguments
+from tools.cli.args.identify import add_sim_model_arguments
 
 HELP = "run one search trial: bring-up, optimal search, Ruckig return, safety (1 kHz)"
 
@@ -34,6 +35,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
     parser.add_argument("--out", default=None, metavar="FILE.mcap", help="record the trial to MCAP")
     at.add_live_argument(parser, "the trial's channels while it runs")
+    at.add_live_wait_argument(parser)
     parser.add_argument(
         "--dry-run",
         action="store_true",
@@ -62,6 +64,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="the embedded simulator's own TOML configuration: it poses as that hardware "
         "(default: --config); not with bus options",
     )
+    add_sim_model_arguments(parser)
     add_bus_arguments(parser)
     add_area_arguments(parser)
 
