@@ -55,6 +55,8 @@ class JointReference:
     """
 
     detect_offset_m = 0.0
+    #: no return along a path: nothing for a falling edge to refine
+    straight_active = False
 
     def __init__(
         self,
@@ -127,6 +129,10 @@ class JointReference:
 
     def detect(self, s_detect_m: float) -> bool:
         """The sensor plays no part in a joint trajectory."""
+        return False
+
+    def retarget(self, target_m: float) -> bool:
+        """No coin estimate to refine (it never detects)."""
         return False
 
     def brake(self, accel_mps2: float, jerk_mps3: float) -> None:

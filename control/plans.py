@@ -18,12 +18,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from enum import StrEnum
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import numpy.typing as npt
 
+from control.coins import (
+    CoinInPlane,
+    CoinOnPath,
+    PathKind,
+    Placement,
+    check_in_rectangle,
+)
+from control.feedback import detect_latency_s
 from control.path_setup import (
     RADIUS_OPTIMAL,
     Box,
@@ -34,6 +41,7 @@ from control.path_setup import (
 )
 from drivers.config import PathConfig, SeekerConfig
 from drivers.errors import ConfigError, TrialError
+from planner.chord_locate import ChordLocator, ErrorBounds, LocateModel, error_bounds_m
 from planner.cost import expected_time_s, total_times_s
 from planner.density import Density
 from planner.errors import PlanningError
@@ -59,56 +67,10 @@ XY = tuple[float, float]
 
 #: detection instants sampled by the runout check
 RUNOUT_SAMPLES = 101
-#: the search paths a trial runs (polyline: planned by ``seeker plan --path polyline`` only)
-TRIAL_PATHS = ("line", "raster")
 #: spacing of the path points a recording shows of an area plan (every pass) [m]
 SCENE_POINT_SPACING_M = 0.002
 #: path points a recording shows at least
 SCENE_POINTS = 101
-
-
-class PathKind(StrEnum):
-    """What a plan searches: a line (coin at a path coordinate) or an area (coin at a point)."""
-
-    LINE = "line"
-    RASTER = "raster"
-
-
-@dataclass(frozen=True)
-class CoinOnPath:
-    """A coin at path coordinate ``s_m`` [m] of the search interval (a line trial)."""
-
-    s_m: float
-
-    @property
-    def text(self) -> str:
-        return f"at s = {self.s_m:.4f} m"
-
-
-@dataclass(frozen=True)
-class CoinInPlane:
-    """A coin at the point (``x_m``, ``y_m``) [m] of the plane (an area trial)."""
-
-    x_m: float
-    y_m: float
-
-    @property
-    def text(self) -> str:
-        return f"at ({self.x_m:.4f}, {self.y_m:.4f}) m"
-
-
-#: where a trial's coin is; None: not given (the coin-independent plan)
-Coin = CoinOnPath | CoinInPlane | None
-
-
-@dataclass(frozen=True)
-class Placement:
-    """A coin on a plan: where the search finds it and when (times in s, distances in m)."""
-
-    coin_s_m: float  #: path coordinate (an area plan: the predicted first detection)
-    coin_xy_m: tuple[float, float]
-    predicted_total_time_s: float
-    predicted_detect_time_s: float
 
 
 # --------------------------------------------------------------------------- the line
@@ -130,6 +92,8 @@ class LinePlan:
     #: no 2-D estimator and no straight return: the return runs back along the path
     locator: ClassVar[CoinLocator | None] = None
     straight: ClassVar[StraightReturn | None] = None
+    #: the coin is not located by the chord (control.locate): the edges lie on the path
+    chord: ClassVar[ChordLocator | None] = None
 
     policy: str
     path: Path
@@ -279,21 +243,6 @@ def line_plan(cfg: SeekerConfig, policy: str) -> LinePlan:
 # --------------------------------------------------------------------------- the area
 
 
-def check_in_rectangle(
-    origin_m: tuple[float, float], size_m: tuple[float, float], coin: CoinInPlane
-) -> tuple[float, float]:
-    """The coin's (x, y) [m]; TrialError unless it lies in the raster's rectangle (cheap:
-    checked before the area is planned, so a refusal is one line)."""
-    x, y = float(coin.x_m), float(coin.y_m)
-    (x0, y0), (w, h) = origin_m, size_m
-    if not (math.isfinite(x) and math.isfinite(y) and x0 <= x <= x0 + w and y0 <= y <= y0 + h):
-        raise TrialError(
-            f"coin at ({x!r}, {y!r}) m is outside the raster rectangle x {x0:g}..{x0 + w:g}, "
-            f"y {y0:g}..{y0 + h:g} m (path.raster_origin_m/raster_size_m): pass a point inside"
-        )
-    return x, y
-
-
 @dataclass(frozen=True)
 class AreaPlan:
     """A coin anywhere in the rectangle of a raster: the area trial's plan (times in s,
@@ -322,6 +271,21 @@ class AreaPlan:
     runout_m: float = 0.0
     #: box (x_min, y_min, x_max, y_max) [m] of the path and every possible return
     motion_box_m: Box = (0.0, 0.0, 0.0, 0.0)
+    #: path.raster_locate = "chord": the chord locator, the model of its manoeuvre (the
+    #: predictions) and its stated error bounds; None for "first-edge" (``locator`` alone)
+    chord: ChordLocator | None = None
+    model: LocateModel | None = None
+    bounds: ErrorBounds | None = None
+
+    @property
+    def raster_locate(self) -> str:
+        """How the coin is located (path.raster_locate): "chord" or "first-edge"."""
+        return "chord" if self.chord is not None else "first-edge"
+
+    @property
+    def locate_error_bound_m(self) -> float:
+        """The stated worst-case error [m] of the coin estimate (before the settling)."""
+        return self.bounds.worst_m if self.bounds is not None else self.locator.worst_error_m
 
     def default_coin(self, seed: int) -> CoinInPlane:
         """The coin of a trial that names none: uniform over the rectangle from ``seed``."""
@@ -362,8 +326,12 @@ class AreaPlan:
 
     def predicted_times_s(self, coin_xy_m: tuple[float, float]) -> tuple[float, float, float]:
         """(detection arc length [m], detection time [s], total time [s]) for the coin at
-        coin_xy_m with the straight return to the locator's estimate; NaNs when never
+        coin_xy_m: with the chord, the manoeuvre of :class:`planner.chord_locate.LocateModel`;
+        else the straight return to the first-edge locator's estimate; NaNs when never
         detected."""
+        if self.model is not None:
+            pr = self.model.predict(self.profile, coin_xy_m)
+            return pr.s_on_m, pr.t_on_s, pr.total_s
         s_det = self.geometry.first_detection_m(coin_xy_m)
         if not math.isfinite(s_det):
             return math.nan, math.nan, math.nan
@@ -392,7 +360,8 @@ class AreaPlan:
         return {
             "path_points_m": self.path.points_m(n).tolist(),
             "path_kind": self.kind.value,
-            "locate_error_bound_m": self.locator.worst_error_m,
+            "locate_error_bound_m": self.locate_error_bound_m,
+            "raster_locate": self.raster_locate,
         }
 
     def result_fields(self, coin_xy_m: XY) -> dict[str, object]:
@@ -404,7 +373,8 @@ class AreaPlan:
         """Fields of ``seeker trial``'s result beyond the trial's own: the raster's."""
         return {
             "path": self.kind.value,
-            "locate_error_bound_m": self.locator.worst_error_m,
+            "locate_error_bound_m": self.locate_error_bound_m,
+            "raster_locate": self.raster_locate,
             "raster_passes": self.path.passes,
             "raster_spacing_m": self.path.spacing_m,
         }
@@ -412,10 +382,18 @@ class AreaPlan:
     def summary_text(self) -> str:
         """A line about the raster for the text result."""
         return (
-            f"{self.path.passes} passes {self.path.spacing_m * 1000:.2f} mm apart; one edge "
-            f"locates the coin to {self.locator.worst_error_m * 1000:.2f} mm (worst case); the "
-            f"returns reach {self.runout_m * 1000:.1f} mm past the path"
+            f"{self.path.passes} passes {self.path.spacing_m * 1000:.2f} mm apart; "
+            f"{_HOW[self.raster_locate]} locates the coin to "
+            f"{self.locate_error_bound_m * 1000:.2f} mm (worst case); the returns reach "
+            f"{self.runout_m * 1000:.1f} mm past the path"
         )
+
+
+#: how an area trial locates the coin (path.raster_locate), in words
+_HOW = {
+    "chord": "the chord (and a cross move when the side is unknown)",
+    "first-edge": "one edge",
+}
 
 
 #: coins drawn from the prior to tabulate the density of the first detection along the path
@@ -447,7 +425,7 @@ def plan_area(cfg: SeekerConfig) -> AreaPlan:
     every possible return (TrialError when the optimizer cannot plan it)."""
     pc, rc = cfg.path, cfg.ret
     radius = cfg.sensor.sensing_radius_m
-    path = path_from_config(pc, radius)
+    path = path_from_config(cfg)
     if not isinstance(path, RasterPath):
         raise TrialError(
             f'path.kind {pc.kind!r}: a coin anywhere in an area needs path.kind = "raster"'
@@ -478,10 +456,56 @@ def plan_area(cfg: SeekerConfig) -> AreaPlan:
         radius,
     )
     coins = random_coins_m(pc.raster_origin_m, pc.raster_size_m, ENVELOPE_SAMPLES, DENSITY_SEED)
-    (x0, y0), (w, h) = pc.raster_origin_m, pc.raster_size_m
-    corners = [(x, y) for x in (x0, x0 + w) for y in (y0, y0 + h)]
-    box, runout = return_envelope_m(ap, np.array(coins + corners))
+    coins += rectangle_test_coins_m(pc.raster_origin_m, pc.raster_size_m)
+    if pc.raster_locate == "chord":
+        ap = with_chord(ap, cfg)
+        box, runout = chord_envelope_m(ap, coins)
+    else:
+        box, runout = return_envelope_m(ap, np.array(coins))
     return replace(ap, runout_m=runout, motion_box_m=box)
+
+
+def with_chord(ap: AreaPlan, cfg: SeekerConfig) -> AreaPlan:
+    """The area plan located by the chord (path.raster_locate = "chord"): its locator, the
+    model of its manoeuvre (the predictions, dated by the sensor's latency) and the stated
+    error bounds."""
+    pc, radius, hyst = cfg.path, cfg.sensor.sensing_radius_m, cfg.sensor.hysteresis_m
+    period = cfg.control.period_ns / 1e9
+    try:
+        chord = ChordLocator(ap.path, radius, hyst, pc.raster_origin_m, pc.raster_size_m)
+    except PlanningError as exc:
+        raise TrialError(f"cannot plan the raster trial: {exc}") from None
+    model = LocateModel(ap.path, chord, ap.straight, period, detect_latency_s(cfg), ap.geometry)
+    bounds = error_bounds_m(
+        radius,
+        hyst,
+        ap.path.spacing_m,
+        ap.profile.peak_speed_mps * period / 2.0,
+        chord.settings.cross_speed_mps * period / 2.0,
+    )
+    return replace(ap, chord=chord, model=model, bounds=bounds)
+
+
+def rectangle_test_coins_m(
+    origin_m: tuple[float, float], size_m: tuple[float, float]
+) -> list[tuple[float, float]]:
+    """The rectangle's corners and edge midpoints [m]: coins the envelope always tries."""
+    (x0, y0), (w, h) = origin_m, size_m
+    return [(x0 + fx * w, y0 + fy * h) for fx in (0.0, 0.5, 1.0) for fy in (0.0, 0.5, 1.0)]
+
+
+def chord_envelope_m(ap: AreaPlan, coins_m: list[tuple[float, float]]) -> tuple[Box, float]:
+    """(box of the path and every move after a chord, its largest excursion past the path's
+    box) [m] over the predicted trials of coins_m (the chord's returns and cross moves)."""
+    assert ap.model is not None
+    pts = ap.path.points_m(max(201, math.ceil(ap.path.length_m / BOX_POINT_SPACING_M) + 1))
+    x0, y0 = float(pts[:, 0].min()), float(pts[:, 1].min())
+    x1, y1 = float(pts[:, 0].max()), float(pts[:, 1].max())
+    box = [x0, y0, x1, y1]
+    for c in coins_m:
+        ap.model.predict(ap.profile, c, box)
+    runout = max(x0 - box[0], y0 - box[1], box[2] - x1, box[3] - y1, 0.0)
+    return (box[0], box[1], box[2], box[3]), runout
 
 
 def return_envelope_m(ap: AreaPlan, coins_m: FloatArray) -> tuple[Box, float]:
@@ -527,26 +551,6 @@ def random_coins_m(
 
 #: what a search runs
 SearchPlan = LinePlan | AreaPlan
-
-
-def search_kind(cfg: SeekerConfig, requested: str | None, option: str = "--path") -> str:
-    """The path kind a trial or campaign runs: ``requested`` (--path) or path.kind.
-
-    --path line on a configuration of another kind is refused (its line would not be the
-    one the file describes); --path raster takes the file's raster rectangle."""
-    kind = requested or cfg.path.kind
-    if kind not in TRIAL_PATHS:
-        raise ConfigError(
-            option if requested else "path.kind",
-            kind,
-            "line or raster for a trial or campaign (a polyline is planned by "
-            "`seeker plan --path polyline` only)",
-        )
-    if requested == "line" and cfg.path.kind != "line":
-        raise ConfigError(
-            option, "line", f"the configuration's path.kind is {cfg.path.kind!r}; drop {option}"
-        )
-    return kind
 
 
 def plan_search(cfg: SeekerConfig, policy: str) -> SearchPlan:

@@ -29,9 +29,10 @@ import numpy as np
 
 from control.actuator import Actuator, TorqueActuator
 from control.bringup import REST_WAIT_S, BringUp
+from control.coins import Coin
 from control.computed_torque import ComputedTorque, EnvelopeReport, torque_envelope
 from control.loop import ControlLoop, LoopOutcome, Pacing
-from control.plans import Coin, SearchPlan, plan_search
+from control.plans import SearchPlan, plan_search
 from control.reference import LoopReference, ReferenceStreamer
 from control.safety import SafetyLimits, SafetyMonitor, StopReason
 from control.telemetry import LogLevel, NullSink, TelemetrySink
@@ -40,6 +41,7 @@ from drivers.errors import TrialError
 from drivers.foreign import ForeignMasterError, GuardedBus, guard_bus
 from drivers.link import bus_failures
 from drivers.robot import Robot
+from planner.chord_locate import ChordLocator
 from planner.localize import CoinLocator
 from planner.path_returns import StraightReturn, StraightStreamer
 from planner.paths import Path
@@ -114,6 +116,12 @@ class TrialPlan:
     def straight(self) -> StraightReturn | None:
         """The straight two-axis return of an area search (None: back along the path)."""
         return self.search.straight
+
+    @property
+    def chord(self) -> ChordLocator | None:
+        """An area search that locates the coin by the chord (control.locate: LOCATE,
+        CROSS); None: the first edge (or the line) gives the estimate."""
+        return self.search.chord
 
     def workspace_box_m(self) -> tuple[float, float, float, float]:
         """The box the workspace limit is drawn around (the margin is added by safety): the
@@ -249,9 +257,10 @@ def build_loop(
         period_s,
         cfg.control.detect_offset_m,
         straight=StraightStreamer(tp.straight, period_s) if tp.straight is not None else None,
-        locator=tp.locator,
+        locator=tp.locator if tp.chord is None else None,
     )
-    return loop_for(cfg, robot, bus, reference, tp.workspace_box_m(), pacing, sink, actuator)
+    box = tp.workspace_box_m()
+    return loop_for(cfg, robot, bus, reference, box, pacing, sink, actuator, tp.chord)
 
 
 def loop_for(
@@ -263,9 +272,11 @@ def loop_for(
     pacing: Pacing,
     sink: TelemetrySink,
     actuator: Actuator,
+    chord: ChordLocator | None = None,
 ) -> ControlLoop:
     """The control loop tracking ``reference`` with the configured computed torque and the
-    safety monitor around ``motion_box_m`` (the workspace limit is it plus the margin)."""
+    safety monitor around ``motion_box_m`` (the workspace limit is it plus the margin), and
+    an area search's ``chord`` (LOCATE/CROSS, :mod:`control.locate`) when it has one."""
     ct = ComputedTorque(
         robot.model,
         robot.tool_frame_id,
@@ -275,7 +286,7 @@ def loop_for(
         robot.coulomb_smoothing_rad_s,
     )
     safety = SafetyMonitor(SafetyLimits.from_config(cfg, motion_box_m))
-    return ControlLoop(cfg, robot, bus, reference, ct, safety, sink, pacing, actuator)
+    return ControlLoop(cfg, robot, bus, reference, ct, safety, sink, pacing, actuator, chord)
 
 
 def run_controller(

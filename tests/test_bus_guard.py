@@ -28,8 +28,8 @@ import pytest
 
 from control.actuator import actuator_for
 from control.bus_watch import BusWatch
+from control.coins import CoinOnPath
 from control.loop import LoopOutcome, Pacing
-from control.plans import CoinOnPath
 from control.safety import StopReason
 from control.telemetry import CycleRecord, LogLevel, NullSink
 from control.trial import build_loop, plan_trial

@@ -26,8 +26,8 @@ import numpy as np
 import pytest
 
 from control.actuator import DryRunActuator
+from control.coins import CoinOnPath
 from control.loop import Pacing
-from control.plans import CoinOnPath
 from control.safety import StopReason
 from control.telemetry import NullSink
 from control.trial import build_loop, plan_trial

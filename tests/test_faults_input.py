@@ -31,7 +31,7 @@ from test_faults_matrix import (
     rx_times_ns,
 )
 
-from control.plans import CoinOnPath
+from control.coins import CoinOnPath
 from control.safety import StopReason
 from sim.bus_server import BusServer
 from tools.cli import main as cli_main

@@ -35,8 +35,8 @@ import canopen
 import pytest
 from procs import alive, argv_of, children_of
 
+from control.coins import CoinOnPath
 from control.loop import Pacing
-from control.plans import CoinOnPath
 from control.safety import StopReason
 from control.telemetry import CycleRecord, LogLevel, NullSink
 from drivers.bus import BusSpec, open_bus, socketcand_spec

@@ -20,8 +20,8 @@ import can
 import numpy as np
 import pytest
 
+from control.coins import CoinOnPath
 from control.loop import Pacing
-from control.plans import CoinOnPath
 from drivers.bus import BusSpec, open_bus
 from drivers.config import SeekerConfig
 from drivers.robot import load_robot

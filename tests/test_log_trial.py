@@ -18,7 +18,7 @@ import jsonschema
 import pytest
 from test_log_recorder import OFFICIAL_REQUIRED, _objects_at
 
-from control.plans import CoinOnPath
+from control.coins import CoinOnPath
 from drivers.config import SeekerConfig
 from tools.recording.mcap_read import read_mcap
 

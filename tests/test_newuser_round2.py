@@ -476,7 +476,7 @@ def test_fig4_legend_sits_below_the_x_label() -> None:
     from tools.report.raster import compare_profiles, fig4_figure
 
     cfg = load_config(ROOT / "configs" / "raster.toml")
-    fig = fig4_figure(cfg, compare_profiles(cfg, coins=20), ((-0.04, 0.405),))
+    fig = fig4_figure(cfg, compare_profiles(cfg), ((-0.04, 0.405),))
     ax = fig.axes[0]
     label = ax.xaxis.label.get_window_extent()
     legend = ax.get_legend().get_window_extent()

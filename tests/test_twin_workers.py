@@ -18,8 +18,8 @@ from typing import Any
 import pytest
 from procs import children_of
 
+from control.coins import CoinOnPath
 from control.loop import Pacing
-from control.plans import CoinOnPath
 from control.telemetry import CycleRecord, NullSink
 from control.trial import forget_plans, plan_trial
 from drivers.config import SeekerConfig

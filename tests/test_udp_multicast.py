@@ -30,8 +30,8 @@ from cli_procs import ROOT, ready_line, running, seeker, stop, udp_group
 from test_twin_equivalence import _frames, lockstep_held
 
 from control.bringup import SHUTDOWN_SYNCS
+from control.coins import CoinOnPath
 from control.loop import Pacing
-from control.plans import CoinOnPath
 from drivers.bus import BusSpec
 from drivers.config import SeekerConfig
 from tools.trial.runner import TrialRequest, TrialResult, run_trial

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from drivers.errors import ConfigError
 from tools.cli.outputs import local_path
@@ -22,13 +23,14 @@ def run(args: argparse.Namespace) -> int:
             "with fsspec's own tools)",
         )
     if where.is_file() or where.suffix == ".mcap":
-        if args.target is not None:
-            raise ConfigError(
-                "--target", args.target, "only for a campaign directory; drop it for a trial's file"
-            )
+        for option, value in (("--target", args.target), ("--compare", args.compare)):
+            if value is not None:
+                raise ConfigError(
+                    option, value, "only for a campaign directory; drop it for a trial's file"
+                )
         outcome = make_trial_report(where)
     else:
-        outcome = make_report(where, target_index=args.target)
+        outcome = make_report(where, target_index=args.target, compare=_compare_dir(args))
     if outcome.incomplete:
         print(f"seeker report: {outcome.incomplete}", file=sys.stderr)
     print(outcome.table_md)
@@ -36,3 +38,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {f}")
     print(f"wrote {outcome.results_md}")
     return 0
+
+
+def _compare_dir(args: argparse.Namespace) -> Path | None:
+    """--compare DIR2 as a local path (a path or a file:// URL, as DIR); None without it."""
+    if args.compare is None:
+        return None
+    where = local_path(args.compare)
+    if where is None:
+        raise ConfigError(
+            "--compare", args.compare, "a local directory or file:// URL, as DIR"
+        )
+    return where

@@ -16,15 +16,10 @@ import signal
 import sys
 from dataclasses import replace
 
+from control.coins import Coin, CoinInPlane, CoinOnPath, check_in_rectangle
 from control.loop import Pacing
-from control.plans import (
-    Coin,
-    CoinInPlane,
-    CoinOnPath,
-    SearchPlan,
-    check_in_rectangle,
-    search_kind,
-)
+from control.path_setup import search_kind
+from control.plans import SearchPlan
 from control.trial import TrialPlan, plan_trial
 from drivers.errors import ConfigError, TrialError
 from drivers.robot import load_robot

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from control.actuator import actuator_for
+from control.coins import CoinOnPath
 from control.excitation import EXCITATION_LABEL, IdentificationPlan, plan_identification
 from control.identification import (
     CST_DELAY_PERIODS,
@@ -36,7 +37,6 @@ from control.identification import (
     standard_parameters,
 )
 from control.loop import LoopOutcome, Pacing
-from control.plans import CoinOnPath
 from control.safety import StopReason
 from control.telemetry import CycleRecord, NullSink
 from control.trial import loop_for, run_loop

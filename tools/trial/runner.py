@@ -33,10 +33,10 @@ import can
 import canopen
 
 from control.actuator import actuator_for
+from control.coins import Coin
 from control.loop import LoopOutcome, Pacing
-from control.plans import Coin
 from control.safety import StopReason, judge_final_error
-from control.telemetry import LogLevel, TelemetrySink
+from control.telemetry import LocateRecord, LogLevel, TelemetrySink
 from control.trial import TrialPlan, plan_trial, run_controller
 from drivers.bus import BusSpec, open_bus, socketcand_spec
 from drivers.cia301 import connect_network, release_network, resume_network
@@ -69,8 +69,8 @@ class TrialRequest:
     sim_config_path: the embedded simulator's own TOML configuration (what the simulated
     hardware is: other identities, encoders, node ids); None = the trial's configuration
     file. Only with the embedded simulator (bus None).
-    coin: where the coin is (:class:`control.plans.CoinOnPath` on a line,
-    :class:`control.plans.CoinInPlane` on a raster, whichever the configuration's search
+    coin: where the coin is (:class:`control.coins.CoinOnPath` on a line,
+    :class:`control.coins.CoinInPlane` on a raster, whichever the configuration's search
     takes; an area trial's result has coin_s_m = its predicted detection arc length).
     twin: with no bus, run the simulator in this process and thread (:mod:`tools.trial.twin`)
     instead of a ``seeker sim`` subprocess over socketcand: the same frames and result,
@@ -351,6 +351,10 @@ class TeeSink:
     def sensor_edge(self, ts_ns: int, active: bool, device_time_us: int, s_ref_m: float) -> None:
         self.a.sensor_edge(ts_ns, active, device_time_us, s_ref_m)
         self.b.sensor_edge(ts_ns, active, device_time_us, s_ref_m)
+
+    def locate(self, ts_ns: int, rec: LocateRecord) -> None:
+        self.a.locate(ts_ns, rec)
+        self.b.locate(ts_ns, rec)
 
     def event(self, ts_ns: int, level: LogLevel, text: str) -> None:
         self.a.event(ts_ns, level, text)

@@ -25,3 +25,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="INDEX",
         help="coin index for Fig. 3a (default: the coin nearest 0.6·L)",
     )
+    parser.add_argument(
+        "--compare",
+        default=None,
+        metavar="DIR2",
+        help="raster campaigns: another raster campaign located the other way (chord against "
+        "first edge) whose expected and measured mean total times Fig. 4 shows too",
+    )
