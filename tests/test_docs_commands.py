@@ -42,10 +42,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 DEFAULT_PORT = 29536
-# `seeker identify` is not run from the documents: its 20 s excitation on the twin outlasts
-# the drives' 500 ms communication timeout whenever this shared machine stalls the process
-# that long (tests/test_identify_run.py runs it with a lenient timeout)
-SUBCOMMANDS = {"plan", "sim", "bus", "dump", "probe", "trial", "campaign", "report", "bench"}
+SUBCOMMANDS = {
+    "plan", "sim", "bus", "dump", "probe", "identify", "trial", "campaign", "report", "bench"
+}
 HARDWARE = re.compile(
     r"(-i|--interface)[ =]socketcan\b|\bcan0\b|\bmy-arm(\.identified)?\.toml\b|\byour\.toml\b"
 )
