@@ -23,6 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from control.coins import CoinOnPath  # noqa: E402
 from control.loop import Pacing  # noqa: E402
 from drivers.validation import config_from_dict, load_config  # noqa: E402
 from tools.trial.identify import (  # noqa: E402
@@ -61,7 +62,13 @@ def main() -> int:
         for name, c in (("nominal", cfg), ("identified", identified)):
             r = run_trial(
                 TrialRequest(
-                    "optimal", 0.3, Pacing.LOCKSTEP, c, seed=1, twin=True, sim_model=model_error
+                    "optimal",
+                    CoinOnPath(0.3),
+                    Pacing.LOCKSTEP,
+                    c,
+                    seed=1,
+                    twin=True,
+                    sim_model=model_error,
                 )
             )
             trials[name] = r

@@ -71,17 +71,13 @@ def _assert_within_3_percent(
     """Each base parameter within 3 % of the true one; a parameter whose true value is 0
     (link2.my: the centre of mass on the link's axis) within 3 % of its link's first moment.
     The elbow's rotor inertia (0.0012 kg·m², 1 % of the elbow's inertia) is the one the
-    excitation shows least: its standard error (corrected for the filter's correlation) is
-    about 3 %; it must be within 3 standard errors, and that below 5 %."""
+    excitation shows least (standard error about 3 %, corrected for the filter's
+    correlation): it too must be within 3 %, and its standard error below 5 %."""
     mx = abs(true[names.index("link2.mx")])
     for name, b, e, t in zip(names, beta, stderr, true, strict=True):
         scale = abs(t) if abs(t) > 1e-12 else mx
-        if name == "armature.elbow":
-            assert e < 0.05 * scale and abs(b - t) <= 3 * e, (
-                f"{name}: {b:.6g} ± {e:.2g}, true {t:.6g}"
-            )
-            continue
         assert abs(b - t) <= 0.03 * scale, f"{name}: identified {b:.6g}, true {t:.6g}"
+        assert e < 0.05 * scale, f"{name}: standard error {e:.2g} of {t:.6g}"
 
 
 @pytest.fixture(scope="module")
