@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from tools.cli import argtypes as at
+import tools.cli.argtypes as at
 
 HELP = "serve a simulated CAN bus (socketcand protocol) and print bus-load statistics"
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 
-from tools.cli import argtypes as at
+import tools.cli.argtypes as at
 
 HELP = "run many trials of several policies (each on its own simulator) and summarise them"
 

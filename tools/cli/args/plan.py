@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+import tools.cli.argtypes as at
 from planner.names import POLICY_NAMES, Policy
-from tools.cli import argtypes as at
 
 HELP = "plan a search profile: closed-form policies or the numerical optimizer"
 

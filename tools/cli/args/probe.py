@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from tools.cli import argtypes as at
+import tools.cli.argtypes as at
 from tools.cli.args.bus_options import add_bus_arguments
 
 HELP = "scan the CAN bus and check the drives against the configuration (read-only unless --write)"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from tools.cli import argtypes as at
+import tools.cli.argtypes as at
 
 HELP = (
     "figures (paper Fig. 1, 3a, 3b) and results table of a campaign directory, or one trial's MCAP"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from tools.cli import argtypes as at
+import tools.cli.argtypes as at
 from tools.cli.args.bus_options import add_bus_arguments
 from tools.cli.args.identify import add_sim_model_arguments
 
