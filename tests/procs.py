@@ -55,3 +55,10 @@ def argv_of(pid: int) -> list[str]:
         return Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
     except OSError:
         return []
+
+
+def pool_workers(pid: int) -> list[int]:
+    """The worker processes of the campaign process ``pid``: its live children other than
+    multiprocessing's resource tracker (forked workers carry the campaign's command line,
+    spawned ones ``spawn_main``)."""
+    return [c for c in children_of(pid) if "resource_tracker" not in " ".join(argv_of(c))]

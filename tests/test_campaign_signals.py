@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 import pytest
-from procs import session_members
+from procs import argv_of, pool_workers, session_members
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -131,12 +131,8 @@ def test_a_worker_killed_mid_trial_is_retried_and_reported(tmp_path: Path) -> No
     proc = _start(out, 4)  # 8 trials
     try:
         assert _wait_for(lambda: _workers_up(proc) and _finished(out) >= 1, 120)
-        workers = [
-            pid
-            for pid in session_members(proc.pid)
-            if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes()
-        ]
-        assert len(workers) == 2
+        workers = pool_workers(proc.pid)
+        assert len(workers) == 2, [argv_of(p) for p in workers]
         os.kill(workers[0], signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=300)
         assert proc.returncode == 0, stdout + stderr

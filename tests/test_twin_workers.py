@@ -5,18 +5,25 @@
   configuration) give the same plan and the same result as a fresh start;
 - a campaign's worker processes live as long as the campaign: a few processes run all its
   trials, none of them the campaign's own;
-- a campaign writes to an fsspec URL (``memory://``, the trials in this process).
+- a campaign writes to an fsspec URL (``memory://``, the trials in this process);
+- the workers are forked from a single-threaded campaign process (they cost nothing to
+  start) and spawned beside a thread, and forked workers give the results of one process,
+  field for field.
 """
 
 from __future__ import annotations
 
 import contextlib
+import csv
+import multiprocessing
 import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
-from procs import children_of
+from procs import children_of, pool_workers
 
 from control.coins import CoinOnPath
 from control.loop import Pacing
@@ -168,9 +175,68 @@ def _cmdline(pid: int) -> str:
 
 
 def _workers_of(pid: int) -> list[int]:
-    out = []
-    for child in children_of(pid):
-        with contextlib.suppress(OSError):
-            if b"spawn_main" in Path(f"/proc/{child}/cmdline").read_bytes():
-                out.append(child)
-    return out
+    return pool_workers(pid)
+
+
+ROOT = Path(__file__).resolve().parents[1]
+#: summary.csv's fields measured on the wall clock (the rest is the simulation's)
+WALL_FIELDS = {"compute_max_us", "compute_median_us", "compute_p99_us"}
+
+_RULE = """
+import threading
+from tools.campaign.executors import start_method
+alone = start_method()
+stop = threading.Event()
+t = threading.Thread(target=stop.wait)
+t.start()
+beside = start_method()
+stop.set()
+t.join()
+print(alone, beside)
+"""
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+@pytest.mark.skipif(
+    "fork" not in multiprocessing.get_all_start_methods(), reason="this OS has no fork"
+)
+def test_workers_fork_from_a_single_threaded_process_and_spawn_beside_a_thread() -> None:
+    out = subprocess.run(
+        [sys.executable, "-c", _RULE], capture_output=True, text=True, env=_env(), check=True
+    )
+    assert out.stdout.split() == ["fork", "spawn"]
+
+
+def _summary(path: Path) -> dict[str, dict[str, str]]:
+    with open(path / "summary.csv", newline="") as f:
+        return {
+            r["trial_id"]: {k: v for k, v in r.items() if k not in WALL_FIELDS}
+            for r in csv.DictReader(f)
+        }
+
+
+@pytest.mark.slow
+def test_forked_workers_give_the_results_of_one_process(tmp_path: Path) -> None:
+    """``seeker campaign --workers 2`` (a single-threaded process: forked workers) and the
+    same campaign in this process, one trial after the other: the same summary.csv."""
+    cmd = [sys.executable, "-m", "tools.cli", "campaign", "--targets", "2", "--seed", "3"]
+    cmd += ["--policies", "optimal,bang-bang", "--workers", "2", "--no-progress"]
+    proc = subprocess.run(
+        [*cmd, "--out", str(tmp_path / "two")],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        cwd=ROOT,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    plan = plan_campaign(("optimal", "bang-bang"), 2, 1, 3, False, CFG)
+    out = run_campaign(plan, tmp_path / "one", cfg=CFG, workers=1, progress=False)
+    assert out.ran == 4 and not out.failed
+    one, two = _summary(tmp_path / "one"), _summary(tmp_path / "two")
+    assert len(one) == 4 and one == two

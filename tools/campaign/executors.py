@@ -8,7 +8,12 @@ Every executor yields one :class:`TrialDone` per trial, as trials finish:
 - :func:`iter_pool` (``--workers N``): N worker processes that live as long as the campaign,
   so imports, the URDF and Pinocchio model, parsed EDS files and plans are reused from one
   trial to the next (each trial runs on an in-process twin by default: no process per
-  trial). Workers ignore SIGINT (the terminal sends it to the whole process group: the
+  trial). Workers cost nothing to start where the OS allows it (:func:`start_method`): they
+  are forked from the campaign process, which has imported everything a trial needs, when
+  it runs a single thread (a fork copies only the forking thread: a lock another thread
+  held would stay locked in the child); otherwise they are spawned, a fresh interpreter
+  each that imports pinocchio, canopen, ruckig and the stack again (1.2 s idle here, 2-3 s
+  beside a busy core: longer than three twin trials). Workers ignore SIGINT (the terminal sends it to the whole process group: the
   campaign decides), die with the campaign (Linux ``PR_SET_PDEATHSIG``, so not even a
   SIGKILL of the campaign leaves one behind) and are killed when the campaign is
   interrupted. A worker that dies mid-trial breaks the pool: the trials it and the others
@@ -31,12 +36,13 @@ import ctypes
 import ctypes.util
 import os
 import signal
+import threading
 import uuid
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
-from multiprocessing import get_context
+from multiprocessing import get_all_start_methods, get_context
 from typing import Any
 
 from tools.campaign import store as campaign_store
@@ -77,11 +83,25 @@ def iter_inline(run_fn: RunFn, specs: list[TrialSpec]) -> Iterator[TrialDone]:
 _PR_SET_PDEATHSIG = 1
 
 
+def start_method() -> str:
+    """How the pool's workers start: ``fork`` where the OS has it and this process runs a
+    single thread (the child is a copy of the campaign process, its imports done), ``spawn``
+    otherwise (a thread of the parent, e.g. a progress bar's monitor or a test runner's, may
+    hold a lock at the fork that the child would then wait on forever)."""
+    if "fork" in get_all_start_methods() and threading.active_count() == 1:
+        return "fork"
+    return "spawn"
+
+
 def _worker_init(parent_pid: int) -> None:
-    """A pool worker: ignore SIGINT (the campaign decides when it stops) and die with the
-    campaign, even when it is SIGKILLed (Linux prctl PR_SET_PDEATHSIG; a campaign that died
-    before the prctl is caught by the parent pid check)."""
+    """A pool worker: ignore SIGINT (the campaign decides when it stops), take SIGTERM's
+    default action (a forked worker inherits the campaign's handlers and wakeup fd) and die
+    with the campaign, even when it is SIGKILLed (Linux prctl PR_SET_PDEATHSIG; a campaign
+    that died before the prctl is caught by the parent pid check)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    with contextlib.suppress(ValueError, OSError):
+        signal.set_wakeup_fd(-1)
     name = ctypes.util.find_library("c")
     if name:
         with contextlib.suppress(OSError, AttributeError):
@@ -102,22 +122,88 @@ def _kill_workers(pool: ProcessPoolExecutor) -> None:
             p.join(5.0)
 
 
-def iter_pool(run_fn: RunFn, specs: list[TrialSpec], workers: int) -> Iterator[TrialDone]:
-    """The trials on ``workers`` long-lived worker processes (see the module docstring)."""
-    queue: collections.deque[TrialSpec] = collections.deque(specs)
+def iter_pool(
+    run_fn: RunFn, specs: list[TrialSpec], workers: int, method: str | None = None
+) -> Iterator[TrialDone]:
+    """The trials on ``workers`` long-lived worker processes (see the module docstring).
+
+    The first pool's workers start here, at the call, before the caller starts a thread of
+    its own (a progress bar); ``method``: multiprocessing's start method (default
+    :func:`start_method`, asked again for the pool that replaces a broken one)."""
+    first = _Pool(workers, method or start_method())
+    return _PoolTrials(_iter_pools(run_fn, collections.deque(specs), workers, method, first), first)
+
+
+class _Pool:
+    """A ProcessPoolExecutor whose workers are started at once (a first submit starts them
+    all where children must not be started dynamically, i.e. with fork)."""
+
+    def __init__(self, workers: int, method: str) -> None:
+        self.method = method
+        self.executor = ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=get_context(method),
+            initializer=_worker_init,
+            initargs=(os.getpid(),),
+        )
+        #: _run_pool has taken it over (and stops it)
+        self.taken = False
+        if method == "fork":
+            self.executor.submit(os.getpid)  # forks every worker now, from this thread
+
+    def take(self) -> ProcessPoolExecutor:
+        self.taken = True
+        return self.executor
+
+    def stop_unused(self) -> None:
+        if not self.taken:
+            self.taken = True
+            _kill_workers(self.executor)
+            self.executor.shutdown(wait=True, cancel_futures=True)
+
+
+class _PoolTrials(Iterator[TrialDone]):
+    """iter_pool's iterator: its ``close()`` also stops the first pool when no trial was
+    asked for (closing a generator that never started runs none of its code)."""
+
+    def __init__(self, gen: Iterator[TrialDone], first: _Pool) -> None:
+        self._gen = gen
+        self._first = first
+
+    def __next__(self) -> TrialDone:
+        return next(self._gen)
+
+    def close(self) -> None:
+        close = getattr(self._gen, "close", None)
+        if close is not None:
+            close()
+        self._first.stop_unused()
+
+
+def _iter_pools(
+    run_fn: RunFn,
+    queue: collections.deque[TrialSpec],
+    workers: int,
+    method: str | None,
+    first: _Pool,
+) -> Iterator[TrialDone]:
     attempts: dict[str, int] = {}
     barren = 0  # pools in a row that broke before a single trial came back from a worker
+    pool: _Pool | None = first
     while queue:
         came_back = 0
-        for done in _run_pool(run_fn, queue, workers, attempts):
+        executor = (pool or _Pool(workers, method or start_method())).take()
+        pool = None
+        for done in _run_pool(run_fn, queue, workers, attempts, executor):
             came_back += done.result is not None or not done.retried
             yield done
         barren = 0 if came_back else barren + 1
         if barren >= 3 and queue:
             raise CampaignError(
-                "the worker processes keep dying before they finish a trial (out of memory? "
-                "a broken installation?); finished trials are kept, try --workers 1"
+                "the worker processes keep dying before they finish a trial (out of "
+                "memory? a broken installation?); finished trials are kept, try --workers 1"
             )
+    first.stop_unused()  # an empty queue: never taken
 
 
 def _run_pool(
@@ -125,13 +211,10 @@ def _run_pool(
     queue: collections.deque[TrialSpec],
     workers: int,
     attempts: dict[str, int],
+    pool: ProcessPoolExecutor,
 ) -> Iterator[TrialDone]:
     """One pool until the queue is empty or the pool broke (then the trials in flight are
     queued again, or reported failed on their second breakage)."""
-    ctx = get_context("spawn")
-    pool = ProcessPoolExecutor(
-        max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
-    )
     inflight: dict[Future[Raw], TrialSpec] = {}
     clean = False
     try:

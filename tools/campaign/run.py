@@ -263,9 +263,17 @@ def _prepare_dir(out_dir: str | Path, plan: CampaignPlan) -> str:
     return out
 
 
+class _Bar(tqdm):  # type: ignore[type-arg]
+    """The campaign's progress bar, without tqdm's monitor thread (it refreshes bars that
+    wait long between updates; this one is updated per trial): a thread in the campaign
+    process makes its worker processes spawn instead of fork (executors.start_method)."""
+
+    monitor_interval = 0
+
+
 def _consume(it: Iterator[TrialDone], outcome: CampaignOutcome, total: int, progress: bool) -> None:
     """Record each finished trial (its result JSON) as it comes in."""
-    bar = tqdm(
+    bar = _Bar(
         total=total, initial=outcome.skipped, desc="campaign", unit="trial", disable=not progress
     )
     try:
