@@ -13,10 +13,10 @@ Every executor yields one :class:`TrialDone` per trial, as trials finish:
   it runs a single thread (a fork copies only the forking thread: a lock another thread
   held would stay locked in the child); otherwise they are spawned, a fresh interpreter
   each that imports pinocchio, canopen, ruckig and the stack again (1.2 s idle here, 2-3 s
-  beside a busy core: longer than three twin trials). Workers ignore SIGINT (the terminal sends it to the whole process group: the
-  campaign decides), die with the campaign (Linux ``PR_SET_PDEATHSIG``, so not even a
-  SIGKILL of the campaign leaves one behind) and are killed when the campaign is
-  interrupted. A worker that dies mid-trial breaks the pool: the trials it and the others
+  beside a busy core: longer than three twin trials). Workers ignore SIGINT (the terminal
+  sends it to the whole process group: the campaign decides), die with the campaign (Linux
+  ``PR_SET_PDEATHSIG``, so not even a SIGKILL of the campaign leaves one behind) and are
+  killed when the campaign is interrupted. A worker that dies mid-trial breaks the pool: the trials it and the others
   were running are retried once in a fresh pool (reported as retried), and a trial that
   breaks it again is reported failed, so the campaign never hangs.
 - :func:`iter_dask` (``--executor dask://HOST:PORT``): the trials as tasks of an existing

@@ -263,7 +263,7 @@ def _prepare_dir(out_dir: str | Path, plan: CampaignPlan) -> str:
     return out
 
 
-class _Bar(tqdm):  # type: ignore[type-arg]
+class _Bar(tqdm):
     """The campaign's progress bar, without tqdm's monitor thread (it refreshes bars that
     wait long between updates; this one is updated per trial): a thread in the campaign
     process makes its worker processes spawn instead of fork (executors.start_method)."""
