@@ -16,9 +16,10 @@ Every executor yields one :class:`TrialDone` per trial, as trials finish:
   beside a busy core: longer than three twin trials). Workers ignore SIGINT (the terminal
   sends it to the whole process group: the campaign decides), die with the campaign (Linux
   ``PR_SET_PDEATHSIG``, so not even a SIGKILL of the campaign leaves one behind) and are
-  killed when the campaign is interrupted. A worker that dies mid-trial breaks the pool: the trials it and the others
-  were running are retried once in a fresh pool (reported as retried), and a trial that
-  breaks it again is reported failed, so the campaign never hangs.
+  killed when the campaign is interrupted. A worker that dies mid-trial breaks the pool:
+  the trials it and the others were running are retried once in a fresh pool (reported as
+  retried), and a trial that breaks it again is reported failed, so the campaign never
+  hangs.
 - :func:`iter_dask` (``--executor dask://HOST:PORT``): the trials as tasks of an existing
   Dask cluster, in the workers' threads. Dask reschedules the task of a worker that died;
   one that keeps killing workers comes back as ``KilledWorker`` and is reported failed.
