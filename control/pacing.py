@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import ctypes.util
 import gc
 import os
 import signal
@@ -20,8 +19,7 @@ from enum import Enum
 
 import numpy as np
 
-_MCL_CURRENT = 1
-_MCL_FUTURE = 2
+import drivers.realtime as rt
 
 
 class Pacing(Enum):
@@ -170,29 +168,22 @@ class RealtimeContext:
         self._libc: ctypes.CDLL | None = None
 
     def __enter__(self) -> RealtimeContext:
-        if self.priority > 0 and hasattr(os, "sched_setscheduler"):
-            try:
-                old = os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.priority))
+        # the rule of drivers.realtime (shared with the simulator over the wire): asked for
+        # when configured, what the OS grants is listed in features, a refusal is not raised
+        if self.priority > 0 and hasattr(os, "sched_getscheduler"):
+            old = rt.get_policy(0)
+            if not rt.set_fifo(0, self.priority):
                 self._old_sched = old
                 self.features.append(f"SCHED_FIFO {self.priority}")
-            except OSError:
-                pass
         if self.lock_memory:
-            name = ctypes.util.find_library("c")
-            if name:
-                libc = ctypes.CDLL(name, use_errno=True)
-                if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
-                    self._libc = libc
-                    self.features.append("mlockall")
-        if self.cpu >= 0 and hasattr(os, "sched_setaffinity"):
-            try:
-                old_aff = os.sched_getaffinity(0)
-                os.sched_setaffinity(0, {self.cpu})
+            self._libc, _ = rt.lock_all_memory()
+            if self._libc is not None:
+                self.features.append("mlockall")
+        if self.cpu >= 0 and hasattr(os, "sched_getaffinity"):
+            old_aff = os.sched_getaffinity(0)
+            if not rt.pin_cpu(0, self.cpu):
                 self._old_affinity = old_aff
                 self.features.append(f"cpu {self.cpu}")
-            except OSError:
-                pass
         _collect_before_freeze()
         gc.freeze()
         gc.disable()
@@ -208,5 +199,4 @@ class RealtimeContext:
         if self._libc is not None:
             self._libc.munlockall()
         if self._old_sched is not None:
-            with contextlib.suppress(OSError):
-                os.sched_setscheduler(0, self._old_sched[0], os.sched_param(self._old_sched[1]))
+            rt.restore_policy(0, self._old_sched)

@@ -32,6 +32,15 @@ class EmbeddedSimulator:
     def port(self) -> int:
         return self.server.port
 
+    def threads(self) -> dict[str, int]:
+        """The native ids of the threads that answer the bus: the server's dispatch thread
+        (it runs the simulator's handle for every frame) and the simulator's ticker."""
+        out = {}
+        for name, t in (("dispatch", self.server._thread), ("ticker", self.simulator._ticker)):
+            if t is not None and t.native_id is not None:
+                out[name] = t.native_id
+        return out
+
     def stop(self) -> None:
         """Stop the simulator's threads, detach it and stop the server."""
         self.simulator.stop()

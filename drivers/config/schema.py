@@ -498,6 +498,15 @@ class SimControlConfig:
     sensor_noise_m: Float = F(
         0.0, "standard deviation of the sensor's switching distance [m]", ge=0, lt=0.1
     )
+    rt_priority: Int = F(
+        0,
+        "`seeker sim`: SCHED_FIFO priority of its bus-dispatch and ticker threads, the rule "
+        "of control.rt_priority (0 = none; asked for, reported, a refusal is not an error)",
+        ge=0,
+        le=99,
+    )
+    lock_memory: Bool = F(False, "`seeker sim`: mlockall when the OS permits it")
+    cpu: Int = F(-1, "`seeker sim`: CPU to pin those threads to (-1 = any)", ge=-1, le=4095)
 
 
 @dataclass(frozen=True, config=MODEL)

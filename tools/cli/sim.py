@@ -4,7 +4,9 @@ By default it serves the socketcand bus itself (127.0.0.1:29536, channel vcan0; 
 picks any free port and the ready line names it) with every simulated node attached
 in-process; with ``-i/-c`` (e.g. ``-i socketcan -c vcan0``) or a
 python-can configuration it joins that bus instead. Prints one line when ready and runs until
-SIGINT/SIGTERM.
+SIGINT/SIGTERM. The ready line also says which real-time measures are in effect
+(``[sim_control] rt_priority``, ``lock_memory``, ``cpu``: sim.realtime) and which the OS
+refused.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from drivers.bus import open_bus
 from drivers.errors import ConfigError
 from drivers.link import link_failure
 from sim.embedded import run_embedded
+from sim.realtime import apply_realtime, attached_threads
 from sim.simulator import Simulator
 from tools.cli.busopts import bus_spec_from_args, config_from_args
 from tools.cli.stop_signal import StopSignal
@@ -54,10 +57,12 @@ def run(args: argparse.Namespace) -> int:
                 friction_scale=args.friction_scale,
             )
             try:
+                realtime = apply_realtime(cfg, embedded.threads())
                 view = _live_view(args, cfg, embedded.simulator, embedded.server)
                 print(
                     f"seeker sim: listening on {host}:{embedded.port} "
-                    f"(socketcand, channel {cfg.bus.channel}); Ctrl-C to stop",
+                    f"(socketcand, channel {cfg.bus.channel}); realtime: "
+                    f"{realtime.describe()}; Ctrl-C to stop",
                     flush=True,
                 )
                 try:
@@ -79,8 +84,13 @@ def run(args: argparse.Namespace) -> int:
             view = None
             try:
                 sim.attach(bus)
+                realtime = apply_realtime(cfg, attached_threads(sim))
                 view = _live_view(args, cfg, sim, None)
-                print(f"seeker sim: attached to {spec.describe()}; Ctrl-C to stop", flush=True)
+                print(
+                    f"seeker sim: attached to {spec.describe()}; realtime: "
+                    f"{realtime.describe()}; Ctrl-C to stop",
+                    flush=True,
+                )
                 while not stop.wait(0.2) and link_failure(bus) is None:
                     pass
                 failure = link_failure(bus)
