@@ -4,7 +4,14 @@ The benchmarks (``benchmarks/bench_*.py``) each print their own figures in their
 this command calls their measuring functions through one adapter per benchmark, each in a
 child process of its own (``python -m tools.cli.bench CHILD``, so that a benchmark's
 processes, signal handlers and real-time settings never mix), and collects the figures as
-rows of (benchmark, figure, median, unit, ratio). It then rewrites the ``## All benchmarks``
+rows of (benchmark, figure, median, unit, ratio, note). Every row's ratio starts with the
+figure divided by a reference measured in the same child process, so that figures from
+different machines compare (:func:`with_ratios`): a time (a compute figure, a latency, the
+wall time per simulated period or per trial, per frame) to the physics floor
+(:func:`physics_floor_us`: one RK4 step of four Pinocchio ABA calls, as ``sim.arm.ArmSim``
+takes one substep), the lateness of a deadline to the bare timer's, a campaign's rate to one
+worker's, a recording's cost to the same run without it, a command's start-up to
+python-can's. It then rewrites the ``## All benchmarks``
 section at the top of BENCHMARKS.md (the per-benchmark sections below it are left alone)
 with the machine (lscpu model name, cores), the date and the table, and prints the table.
 
@@ -25,7 +32,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from types import ModuleType
 
@@ -33,24 +40,13 @@ from drivers.budget import frame_bits
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
 from tools.cli.args.bench import BENCHMARKS, ROOT
+from tools.cli.bench_ratios import Row, period_us, physics_floor_us, with_ratios
 from tools.cli.outputs import check_output_file
 
 BENCH_DIR = ROOT / "benchmarks"
 SECTION_TITLE = "## All benchmarks (`seeker bench`)"
 #: wall-clock limit of one benchmark's child process [s]
 CHILD_TIMEOUT_S = 420.0
-
-
-@dataclass(frozen=True)
-class Row:
-    """One figure: its median (or the benchmark's own summary statistic), unit and ratio."""
-
-    bench: str
-    figure: str
-    median: float
-    unit: str
-    ratio: str = ""
-    note: str = ""
 
 
 # --------------------------------------------------------------------------- adapters
@@ -65,13 +61,9 @@ def _module(name: str) -> ModuleType:
     return importlib.import_module(name)
 
 
-def _period_us() -> float:
-    return SeekerConfig().control.period_ns / 1e3
-
-
 def bench_planner(quick: bool) -> list[Row]:
     m = _module("bench_planner")
-    period = _period_us()
+    period = period_us()
     med_s, _, err = m.bench_solver(m.Grid(), 2 if quick else 5)
     sample_us, _ = m.bench_sample(10 if quick else 50)
     step_us, start_us = m.bench_streamer(10 if quick else 30)
@@ -172,10 +164,15 @@ def bench_bus(quick: bool) -> list[Row]:
     return rows
 
 
+def floor_us(physics_rate: float, substeps: int) -> float:
+    """The physics floor implied by physics alone's rate [µs per RK4 step]."""
+    return period_us() / physics_rate / substeps
+
+
 def bench_sim(quick: bool) -> list[Row]:
     m = _module("bench_sim")
     n = 1000 if quick else 5000
-    period = _period_us()
+    period = period_us()
     substeps = m.CFG.sim_control.physics_substeps
     physics = statistics.median(m.bench_physics(substeps, n) for _ in range(3))
     handle = statistics.median(m.bench_handle(n) for _ in range(3))
@@ -204,8 +201,11 @@ def bench_sim(quick: bool) -> list[Row]:
             "one lockstep trial on the in-process twin (controller + simulator), its loop",
             twin_loop,
             "simulated s per wall s",
-            f"goal ≥ 5: {'met' if twin_loop >= 5 else 'not met'}",
+            f"{period / twin_loop / floor_us(physics, substeps):.3g} × the physics floor per "
+            f"period; goal ≥ 5: {'met' if twin_loop >= 5 else 'not met'}",
             f"whole trial {twin_whole:.2f} (bring-up, shutdown; {twin_wall:.2f} s wall)",
+            x=twin_loop / physics,
+            ref=f"physics alone's rate ({physics:.2f}; goal ≥ 0.4)",
         ),
     ]
 
@@ -226,7 +226,7 @@ def bench_control(quick: bool) -> list[Row]:
                 e["compute_median_us"],
                 "µs",
                 f"p99 {e['compute_p99_us']:.0f} µs; "
-                f"{e['compute_median_us'] / _period_us():.2f} of the period",
+                f"{e['compute_median_us'] / period_us():.2f} of the period",
                 note,
             )
         )
@@ -254,6 +254,8 @@ def bench_control(quick: bool) -> list[Row]:
                     f"{e['lateness_p99_us'] / max(bare['lateness_p99_us'], 1e-3):.2f} × "
                     "the bare timer's",
                     note,
+                    x=e["lateness_p50_us"] / max(bare["lateness_p50_us"], 1e-3),
+                    ref=f"the bare timer's p50 ({bare['lateness_p50_us']:.0f} µs)",
                 )
             )
     rows.append(
@@ -301,9 +303,10 @@ def bench_log(quick: bool) -> list[Row]:
                 "synthetic 1 kHz loop with recording: compute",
                 logged["compute_p50_us"],
                 "µs",
-                f"{logged['compute_p50_us'] / bare['compute_p50_us']:.2f} × without "
-                f"({bare['compute_p50_us']:.0f} µs)",
+                "",
                 f"lateness p99 {logged['late_p99_us']:.0f} µs vs {bare['late_p99_us']:.0f} µs",
+                x=logged["compute_p50_us"] / bare["compute_p50_us"],
+                ref=f"the same loop without recording ({bare['compute_p50_us']:.0f} µs)",
             )
         )
         rows.append(
@@ -327,6 +330,8 @@ def bench_log(quick: bool) -> list[Row]:
                 "trials/min",
                 "",
                 f"{one_steady:.0f} once running",
+                x=1.0,
+                ref="itself (the reference of the campaign rows)",
             )
         )
         rows.append(
@@ -335,8 +340,10 @@ def bench_log(quick: bool) -> list[Row]:
                 "trials per minute, 2 workers (twin)",
                 two,
                 "trials/min",
-                f"{two / one:.2f} × 1 worker; goal ≥ 200: {'met' if two >= 200 else 'not met'}",
+                f"goal ≥ 1.8 × 1 worker: {'met' if two >= 1.8 * one else 'not met'}",
                 f"{two_steady:.0f} once the workers are up",
+                x=two / one,
+                ref=f"1 worker ({one:.0f} trials/min, start-up included)",
             )
         )
         rows.extend(_live_rows(m, tmp, 1 if quick else 2))
@@ -359,8 +366,10 @@ def _live_rows(m: ModuleType, tmp: Path, repeats: int) -> list[Row]:
                 f"realtime trial with --live (viewer subscribed): {what}",
                 with_live,
                 "µs",
-                f"{with_live / max(without, 1e-3):.2f} × without ({without:.0f} µs)",
+                "",
                 f"{repeats} trial(s) each, interleaved",
+                x=with_live / max(without, 1e-3),
+                ref=f"without --live ({without:.0f} µs)",
             )
         )
     return rows
@@ -371,8 +380,19 @@ def bench_cli(quick: bool) -> list[Row]:
     ref, *ours = m.measure(5 if quick else 15)
     rows = [Row("cli", ref.label, ref.median_s, "s", "", f"{ref.median_rss_mib:.0f} MiB")]
     for r in ours:
-        ratio = f"{r.median_s / ref.median_s:.2f} × python-can's (goal ≤ {m.GOAL_RATIO})"
-        rows.append(Row("cli", r.label, r.median_s, "s", ratio, f"{r.median_rss_mib:.0f} MiB"))
+        goal = f"goal ≤ {m.GOAL_RATIO} × python-can's"
+        rows.append(
+            Row(
+                "cli",
+                r.label,
+                r.median_s,
+                "s",
+                goal,
+                f"{r.median_rss_mib:.0f} MiB",
+                x=r.median_s / ref.median_s,
+                ref=f"python-can's start-up ({ref.median_s:.2f} s)",
+            )
+        )
     return rows
 
 
@@ -508,7 +528,21 @@ def _child_main(argv: list[str]) -> int:
     name = argv[0]
     quick = "--quick" in argv[1:]
     sys.stdout.flush()
+    before = physics_floor_us()
     rows = ADAPTERS[name](quick)
+    after = physics_floor_us()
+    floor = (before + after) / 2
+    head = Row(
+        name,
+        "reference: the physics floor (one RK4 step = four Pinocchio ABA calls)",
+        floor,
+        "µs",
+        "",
+        f"mean of {before:.1f} before and {after:.1f} after this benchmark",
+        x=1.0,
+        ref="itself (every time below is divided by it)",
+    )
+    rows = with_ratios([head, *rows], floor)
     print("ROWS " + json.dumps([asdict(r) for r in rows]), flush=True)
     return 0
 
