@@ -166,6 +166,8 @@ class RealtimeContext:
         self._old_sched: tuple[int, int] | None = None
         self._old_affinity: set[int] | None = None
         self._libc: ctypes.CDLL | None = None
+        #: other threads raised with the loop: their policy before
+        self._others: dict[int, tuple[int, int]] = {}
 
     def __enter__(self) -> RealtimeContext:
         # the rule of drivers.realtime (shared with the simulator over the wire): asked for
@@ -175,6 +177,7 @@ class RealtimeContext:
             if not rt.set_fifo(0, self.priority):
                 self._old_sched = old
                 self.features.append(f"SCHED_FIFO {self.priority}")
+                self._raise_others()
         if self.lock_memory:
             self._libc, _ = rt.lock_all_memory()
             if self._libc is not None:
@@ -190,7 +193,30 @@ class RealtimeContext:
         self.features.append("gc frozen")
         return self
 
+    def _raise_others(self) -> None:
+        """Every other Python thread of the process (the recorder's writer, a live view's)
+        to SCHED_FIFO one below the loop: the loop preempts it, and it is not preempted by
+        normal processes while it holds the GIL the loop waits for (priority inversion
+        through the GIL; drivers.realtime.python_threads)."""
+        me = threading.get_native_id()
+        got = 0
+        for tid in rt.python_threads():
+            if tid == me:
+                continue
+            try:
+                old = rt.get_policy(tid)
+            except OSError:
+                continue  # the thread ended meanwhile
+            if not rt.set_fifo(tid, max(1, self.priority - 1)):
+                self._others[tid] = old
+                got += 1
+        if got:
+            self.features.append(f"SCHED_FIFO {max(1, self.priority - 1)} ({got} other threads)")
+
     def __exit__(self, *exc: object) -> None:
+        for tid, old in self._others.items():
+            rt.restore_policy(tid, old)
+        self._others.clear()
         gc.enable()
         gc.unfreeze()
         if self._old_affinity is not None:

@@ -16,9 +16,23 @@ import contextlib
 import ctypes
 import ctypes.util
 import os
+import threading
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
+
+#: the interpreter's switch interval while real-time measures are in force [s]: a thread
+#: waiting for the GIL waits about this long for a running holder (CPython's default 5 ms
+#: is five periods of a 1 kHz cycle); the recorder uses the same value in realtime trials
+SWITCH_INTERVAL_S = 2e-4
+
+
+def python_threads() -> dict[int, str]:
+    """Native id -> name of every running Python thread of this process. Every one of them
+    takes the GIL: one left at normal priority that the OS preempts while holding it stalls
+    a SCHED_FIFO thread of the same process until it runs again (priority inversion through
+    the GIL), so a process's real-time measures cover all of them."""
+    return {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
 
 
 def set_fifo(tid: int, priority: int) -> str:

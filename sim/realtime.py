@@ -5,18 +5,23 @@ of the same names) applied to the threads that answer the bus.
 The simulator is paced by the bus, not by a clock of its own: it answers each SYNC as it
 arrives (the bus server's dispatch thread steps the physics and sends the TPDOs) and keeps
 its wall-clock duties (heartbeats, the drives' communication watchdog) in a ticker thread.
-Both threads get SCHED_FIFO at ``rt_priority`` when it is above 0, both are pinned to
-``cpu`` when it is 0 or more, and ``lock_memory`` locks the process's pages; every other
-thread (the --live view, the main thread waiting for Ctrl-C) keeps the normal policy.
-After the set-up the heap is frozen (``gc.freeze``: the collector no longer walks the
-model, the object dictionaries and the server's tables), so that a collection in the
-dispatch thread is as short as the garbage of the last cycles. :class:`SimRealtime` says
-what is in effect and what the OS refused, with its reason.
+Both threads get SCHED_FIFO at ``rt_priority`` when it is above 0, and so does every other
+Python thread running at the set-up (the main thread waiting for Ctrl-C): a thread at
+normal priority preempted while it holds the GIL would hold up the dispatch thread until
+the OS runs it again (drivers.realtime.python_threads). The interpreter's switch interval
+is then lowered to drivers.realtime.SWITCH_INTERVAL_S (a running holder hands the GIL
+over within 0.2 ms, not CPython's 5 ms). Both threads are pinned to ``cpu`` when it is 0
+or more, and ``lock_memory`` locks the process's pages. The ``--live`` view, started
+after, keeps the normal policy. After the set-up the heap is frozen (``gc.freeze``: the
+collector no longer walks the model, the object dictionaries and the server's tables), so
+that a collection in the dispatch thread is as short as the garbage of the last cycles.
+:class:`SimRealtime` says what is in effect and what the OS refused, with its reason.
 """
 
 from __future__ import annotations
 
 import gc
+import sys
 from dataclasses import dataclass, field
 
 import drivers.realtime as rt
@@ -43,10 +48,17 @@ def apply_realtime(cfg: SeekerConfig, threads: dict[str, int]) -> SimRealtime:
     out = SimRealtime()
     names = "+".join(threads)
     if sc.rt_priority > 0:
-        why = {n: rt.set_fifo(tid, sc.rt_priority) for n, tid in threads.items()}
+        others = {tid: "main" if n == "MainThread" else n for tid, n in rt.python_threads().items()}
+        everyone = {
+            **{n: tid for tid, n in others.items() if tid not in threads.values()},
+            **threads,
+        }
+        why = {n: rt.set_fifo(tid, sc.rt_priority) for n, tid in everyone.items()}
         got = [n for n, w in why.items() if not w]
         if got:
             out.features.append(f"SCHED_FIFO {sc.rt_priority} ({'+'.join(got)})")
+            sys.setswitchinterval(min(sys.getswitchinterval(), rt.SWITCH_INTERVAL_S))
+            out.features.append(f"GIL switch {sys.getswitchinterval() * 1e3:.1f} ms")
         for n, w in why.items():
             if w:
                 out.refused.append(f"SCHED_FIFO {sc.rt_priority} for {n} ({w})")
@@ -66,7 +78,6 @@ def apply_realtime(cfg: SeekerConfig, threads: dict[str, int]) -> SimRealtime:
     gc.freeze()
     out.features.append("heap frozen")
     return out
-
 
 
 def attached_threads(sim: Simulator) -> dict[str, int]:
