@@ -25,9 +25,11 @@ in bus time: 1 ms when none is missing; the feedback watchdog stops a trial at 5
 The SYNC answer: a python-can socketcand client (no controller) brings both drives to
 operation enabled, then sends the two torque RPDOs and a SYNC on absolute 1 ms deadlines
 (sleep, then spin, as the controller paces) and times SYNC sent -> both motion TPDOs
-received, ``--sync`` cycles per variant, beside the burner. The reference measured in the
-same run: the same client's bare 1 kHz timer (its lateness with nothing sent), so the
-answer's p99 is also given as a ratio to the period and to the timer's p99.
+received, ``--sync`` cycles per variant, beside the burner. The answer's p99 is also given
+as a ratio to the period (the bound: the controller collects feedback until 0.7 of it) and
+to the physics floor measured in the same run (tools.cli.bench_ratios.physics_floor_us:
+one RK4 step of four Pinocchio ABA calls; the simulator takes four per SYNC), so that
+machines compare.
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ import numpy as np  # noqa: E402
 import drivers.realtime as rt  # noqa: E402
 from control.pacing import wait_for_deadline  # noqa: E402
 from drivers.config import SeekerConfig  # noqa: E402
+from tools.cli.bench_ratios import physics_floor_us  # noqa: E402
 from tools.recording.mcap_read import read_mcap  # noqa: E402
 from tools.trial.runner import free_port, wait_for_line  # noqa: E402
 
@@ -226,21 +229,9 @@ def sync_answer(port: int, cycles: int) -> dict[str, float]:
         "answer_p99_us": float(np.percentile(ok, 99)) if len(ok) else float("nan"),
         "answer_max_us": float(ok.max()) if len(ok) else float("nan"),
         "late_cycles": float(lost),
-        "timer_p99_us": float(np.percentile(late, 99)),
+        "client_late_p99_us": float(np.percentile(late, 99)),
         "cycles": float(cycles),
     }
-
-
-def bare_timer(cycles: int) -> dict[str, float]:
-    """The same pacing with nothing sent: the lateness of the deadlines [µs]."""
-    period = CFG.control.period_ns
-    late = np.zeros(cycles)
-    deadline = time.monotonic_ns() + period
-    for k in range(cycles):
-        deadline, late_ns, _ = wait_for_deadline(deadline, CFG.control.spin_ns, period)
-        late[k] = late_ns / 1e3
-        deadline += period
-    return {"p50_us": float(np.median(late)), "p99_us": float(np.percentile(late, 99))}
 
 
 def sync_round(variant: str, cycles: int, tmp: Path) -> dict[str, Any]:
@@ -259,13 +250,13 @@ def sync_round(variant: str, cycles: int, tmp: Path) -> dict[str, Any]:
             if config is not None:  # the client asks for what the controller would
                 client = rt.set_fifo(0, 50) or "SCHED_FIFO 50"
             res: dict[str, Any] = sync_answer(port, cycles)
-            res["timer"] = bare_timer(cycles)
         finally:
             rt.restore_policy(0, old)
             stop(sim)
     finally:
         burn.kill()
         burn.wait()
+    res["floor_us"] = physics_floor_us()
     res["sim_realtime"] = sim_rt
     res["client"] = client or "normal scheduling"
     return res
@@ -298,17 +289,17 @@ def trial_table(rounds: list[Round]) -> str:
 def sync_table(results: dict[str, dict[str, Any]]) -> str:
     lines = [
         "| variant | simulator obtained | client | SYNC → both TPDOs p50 [µs] | p99 [µs] "
-        "| max [µs] | p99 / period | p99 / bare timer p99 | unanswered within 0.9 ms |",
+        "| max [µs] | p99 / period | p99 / physics floor | unanswered within 0.9 ms |",
         "|---|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     period_us = CFG.control.period_ns / 1e3
     for v, r in results.items():
-        timer = max(r["timer"]["p99_us"], 1e-3)
+        floor = r["floor_us"]
         lines.append(
             f"| {v} | {r['sim_realtime']} | {r['client']} | {r['answer_p50_us']:.0f} "
             f"| {r['answer_p99_us']:.0f} "
             f"| {r['answer_max_us']:.0f} | {r['answer_p99_us'] / period_us:.2f} | "
-            f"{r['answer_p99_us'] / timer:.1f} (timer p99 {r['timer']['p99_us']:.0f} µs) | "
+            f"{r['answer_p99_us'] / floor:.1f} (floor {floor:.1f} µs) | "
             f"{r['late_cycles']:.0f} of {r['cycles']:.0f} |"
         )
     return "\n".join(lines)

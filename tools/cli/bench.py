@@ -39,6 +39,7 @@ from types import ModuleType
 from drivers.budget import frame_bits
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError
+from tools.campaign.executors import start_method
 from tools.cli.args.bench import BENCHMARKS, ROOT
 from tools.cli.bench_ratios import Row, period_us, physics_floor_us, with_ratios
 from tools.cli.outputs import check_output_file
@@ -321,6 +322,7 @@ def bench_log(quick: bool) -> list[Row]:
         )
         targets = 2 if quick else 4  # 6 or 12 trials: the workers start once
         one, one_steady = m.campaign_rates(tmp, 1, targets)
+        method = start_method()  # how the 2-worker campaign's workers start (fork: warm)
         two, two_steady = m.campaign_rates(tmp, 2, targets)
         rows.append(
             Row(
@@ -341,7 +343,7 @@ def bench_log(quick: bool) -> list[Row]:
                 two,
                 "trials/min",
                 f"goal ≥ 1.8 × 1 worker: {'met' if two >= 1.8 * one else 'not met'}",
-                f"{two_steady:.0f} once the workers are up",
+                f"{two_steady:.0f} once the workers are up; workers {method}ed",
                 x=two / one,
                 ref=f"1 worker ({one:.0f} trials/min, start-up included)",
             )
