@@ -7,6 +7,7 @@ reason and never raised; a bad value is refused when the file is loaded.
 from __future__ import annotations
 
 import errno
+import gc
 import os
 import subprocess
 import sys
@@ -30,6 +31,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _cfg(**sim_control: object) -> SeekerConfig:
     return replace(CFG, sim_control=replace(CFG.sim_control, **sim_control))
+
+
+@pytest.fixture(autouse=True)
+def _restore_interpreter() -> Iterator[None]:
+    """apply_realtime freezes the heap (and may lower the switch interval): undo it for the
+    tests that run after these in this process."""
+    switch = sys.getswitchinterval()
+    yield
+    gc.unfreeze()
+    sys.setswitchinterval(switch)
 
 
 @pytest.fixture
