@@ -256,7 +256,7 @@ def bench_control(quick: bool) -> list[Row]:
                     "the bare timer's",
                     note,
                     x=e["lateness_p50_us"] / max(bare["lateness_p50_us"], 1e-3),
-                    ref=f"the bare timer's p50 ({bare['lateness_p50_us']:.0f} µs)",
+                    ref=f"the bare timer's p50 ({bare['lateness_p50_us']:.3g} µs)",
                 )
             )
     rows.append(
