@@ -17,6 +17,7 @@ plan) → :class:`control.trial.TrialPlan`.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, ClassVar
 
@@ -420,9 +421,49 @@ def area_density(geometry: DetectionGeometry, pc: PathConfig) -> Density:
     return geometry.density(np.array(coins))
 
 
+#: area plans by configuration (its repr), planned once per process: seconds of work (the
+#: density of DENSITY_SAMPLES coins, the locators' tables, the envelope of ENVELOPE_SAMPLES
+#: predicted trials) whose tables are read-only once built
+_AREA_PLANS: dict[str, AreaPlan] = {}
+_AREA_PLANS_MAX = 8
+_AREA_LOCK = threading.Lock()
+
+
 def plan_area(cfg: SeekerConfig) -> AreaPlan:
     """The raster of the configuration, its optimal profile, coin estimator and the box of
-    every possible return (TrialError when the optimizer cannot plan it)."""
+    every possible return (TrialError when the optimizer cannot plan it).
+
+    Planned once per configuration in a process; each call gets its own copy of the parts
+    that keep state while they run (the Ruckig returns, the locate model's scratch), so
+    plans returned to two threads never share them."""
+    key = repr(cfg)
+    with _AREA_LOCK:
+        base = _AREA_PLANS.get(key)
+        if base is None:
+            base = _plan_area(cfg)
+            if len(_AREA_PLANS) >= _AREA_PLANS_MAX:
+                _AREA_PLANS.clear()
+            _AREA_PLANS[key] = base
+    rc = cfg.ret
+    straight = StraightReturn(rc.speed_mps, rc.accel_mps2, rc.jerk_mps3)
+    return replace(
+        base,
+        returns=RuckigReturn(rc.speed_mps, rc.accel_mps2, rc.jerk_mps3),
+        straight=straight,
+        model=None if base.chord is None else _locate_model(base, base.chord, straight, cfg),
+    )
+
+
+def _locate_model(
+    ap: AreaPlan, chord: ChordLocator, straight: StraightReturn, cfg: SeekerConfig
+) -> LocateModel:
+    """The model of the chord's manoeuvre (its predictions, dated by the sensor's latency)."""
+    period = cfg.control.period_ns / 1e9
+    return LocateModel(ap.path, chord, straight, period, detect_latency_s(cfg), ap.geometry)
+
+
+def _plan_area(cfg: SeekerConfig) -> AreaPlan:
+    """:func:`plan_area` planned afresh."""
     pc, rc = cfg.path, cfg.ret
     radius = cfg.sensor.sensing_radius_m
     path = path_from_config(cfg)
@@ -475,7 +516,7 @@ def with_chord(ap: AreaPlan, cfg: SeekerConfig) -> AreaPlan:
         chord = ChordLocator(ap.path, radius, hyst, pc.raster_origin_m, pc.raster_size_m)
     except PlanningError as exc:
         raise TrialError(f"cannot plan the raster trial: {exc}") from None
-    model = LocateModel(ap.path, chord, ap.straight, period, detect_latency_s(cfg), ap.geometry)
+    model = _locate_model(ap, chord, ap.straight, cfg)
     bounds = error_bounds_m(
         radius,
         hyst,

@@ -147,6 +147,10 @@ class CoinLocator:
         out_m[1] = self._ey[i] + f * (self._ey[i + 1] - self._ey[i])
 
 
+#: path samples per block of DetectionGeometry's search (see first_detections_m)
+_BLOCK = 32
+
+
 class DetectionGeometry:
     """Where along the path a target at a point is first detected (sampled every step_m [m]).
 
@@ -163,24 +167,46 @@ class DetectionGeometry:
         self.sensing_radius_m = float(sensing_radius_m)
         n = max(2, math.ceil(path.length_m / step_m) + 1)
         self.s_m = np.linspace(0.0, path.length_m, n)
-        self.p_m = np.empty((n, 2))
-        t, k = np.empty(2), np.empty(2)
-        for i, si in enumerate(self.s_m):
-            path.eval(float(si), self.p_m[i], t, k)
+        self.p_m = np.array([path.position_m(float(si)) for si in self.s_m])
+        # the samples in blocks of _BLOCK (the last one padded with samples at infinity, never
+        # within reach) and each block's bounding box: a target can be first seen only in a
+        # block whose box, grown by the radius, holds it
+        nb = -(-n // _BLOCK)
+        pad = np.full((nb * _BLOCK, 2), np.inf)
+        pad[:n] = self.p_m
+        self._bx = pad[:, 0].reshape(nb, _BLOCK)
+        self._by = pad[:, 1].reshape(nb, _BLOCK)
+        grow = self.sensing_radius_m * (1.0 + 1e-9) + 1e-12
+        finite_x = np.where(np.isfinite(self._bx), self._bx, np.nan)
+        finite_y = np.where(np.isfinite(self._by), self._by, np.nan)
+        self._box_lo = (np.nanmin(finite_x, axis=1) - grow, np.nanmin(finite_y, axis=1) - grow)
+        self._box_hi = (np.nanmax(finite_x, axis=1) + grow, np.nanmax(finite_y, axis=1) + grow)
 
-    def first_detections_m(self, targets_m: npt.ArrayLike, chunk: int = 256) -> FloatArray:
-        """First-detection arc lengths [m] of an (n, 2) array of targets (NaN: never)."""
+    def first_detections_m(self, targets_m: npt.ArrayLike, chunk: int = 1024) -> FloatArray:
+        """First-detection arc lengths [m] of an (n, 2) array of targets (NaN: never): the
+        first path sample within the radius (searched only in the blocks of samples whose
+        box is within the radius of the target), refined by bisection along its step."""
         tg = np.asarray(targets_m, dtype=float).reshape(-1, 2)
         out = np.full(len(tg), np.nan)
         r = self.sensing_radius_m
+        (lx, ly), (hx, hy) = self._box_lo, self._box_hi
         for a in range(0, len(tg), chunk):
-            b = tg[a : a + chunk]
-            d = np.hypot(self.p_m[None, :, 0] - b[:, 0:1], self.p_m[None, :, 1] - b[:, 1:2])
+            bx = tg[a : a + chunk, 0:1]
+            by = tg[a : a + chunk, 1:2]
+            near = (bx >= lx) & (bx <= hx) & (by >= ly) & (by <= hy)
+            ti, bi = np.nonzero(near)  # by target, then by block along the path
+            if ti.size == 0:
+                continue
+            d = np.hypot(self._bx[bi] - bx[ti], self._by[bi] - by[ti])
             hit = d <= r
-            anyhit = hit.any(axis=1)
-            j = np.argmax(hit, axis=1)
-            for m in np.nonzero(anyhit)[0]:
-                out[a + m] = self._refine(int(j[m]), (float(b[m, 0]), float(b[m, 1])))
+            rows = np.nonzero(hit.any(axis=1))[0]
+            if rows.size == 0:
+                continue
+            targets, first = np.unique(ti[rows], return_index=True)
+            pairs = rows[first]  # each target's first block with a sample within reach
+            j = bi[pairs] * _BLOCK + np.argmax(hit[pairs], axis=1)
+            for m, jm in zip(targets.tolist(), j.tolist(), strict=True):
+                out[a + m] = self._refine(jm, (float(bx[m, 0]), float(by[m, 0])))
         return out
 
     def first_detection_m(self, target_m: tuple[float, float]) -> float:
@@ -190,11 +216,12 @@ class DetectionGeometry:
         if j == 0:
             return 0.0
         lo, hi = float(self.s_m[j - 1]), float(self.s_m[j])
-        p, t, k = np.empty(2), np.empty(2), np.empty(2)
+        position, r = self.path.position_m, self.sensing_radius_m
+        tx, ty = target
         for _ in range(30):  # bisection on the distance along the last step
             mid = 0.5 * (lo + hi)
-            self.path.eval(mid, p, t, k)
-            if math.hypot(p[0] - target[0], p[1] - target[1]) <= self.sensing_radius_m:
+            x, y = position(mid)
+            if math.hypot(x - tx, y - ty) <= r:
                 hi = mid
             else:
                 lo = mid

@@ -96,6 +96,10 @@ class LinePath(Path):
         out_k[0] = 0.0
         out_k[1] = 0.0
 
+    def position_m(self, s_m: float) -> Point:
+        s = 0.0 if s_m < 0.0 else (self.length_m if s_m > self.length_m else s_m)
+        return self._x0 + self._tx * s, self._y0 + self._ty * s
+
     def curvature_1pm(self, s_m: npt.ArrayLike) -> FloatArray:
         return np.zeros(np.shape(s_m))
 
@@ -113,6 +117,10 @@ class _Piece(ABC):
 
     @abstractmethod
     def eval(self, u_m: float, out_p: FloatArray, out_t: FloatArray, out_k: FloatArray) -> None: ...
+
+    @abstractmethod
+    def position(self, u_m: float) -> Point:
+        """The position [m] at u_m, the same arithmetic as :meth:`eval` (bit for bit)."""
 
     @property
     @abstractmethod
@@ -134,6 +142,9 @@ class _LinePiece(_Piece):
         out_t[1] = self.t[1]
         out_k[0] = 0.0
         out_k[1] = 0.0
+
+    def position(self, u_m: float) -> Point:
+        return self.p0[0] + self.t[0] * u_m, self.p0[1] + self.t[1] * u_m
 
     @property
     def curvature_1pm(self) -> float:
@@ -162,6 +173,10 @@ class _ArcPiece(_Piece):
         out_t[1] = self.sign * c
         out_k[0] = -c / self.r
         out_k[1] = -s / self.r
+
+    def position(self, u_m: float) -> Point:
+        phi = self.phi0 + self.sign * u_m / self.r
+        return self.c[0] + self.r * math.cos(phi), self.c[1] + self.r * math.sin(phi)
 
     @property
     def curvature_1pm(self) -> float:
@@ -192,6 +207,15 @@ class PiecewisePath(Path):
         piece = self._pieces[i]
         u = s - self._starts[i]
         piece.eval(u if u < piece.length_m else piece.length_m, out_p, out_t, out_k)
+
+    def position_m(self, s_m: float) -> Point:
+        """:meth:`eval`'s position without the arrays (bit for bit the same, several times
+        faster: the planners' bisections call it hundreds of thousands of times)."""
+        s = 0.0 if s_m < 0.0 else (self.length_m if s_m > self.length_m else s_m)
+        i = bisect_right(self._starts, s) - 1
+        piece = self._pieces[i]
+        u = s - self._starts[i]
+        return piece.position(u if u < piece.length_m else piece.length_m)
 
     def curvature_1pm(self, s_m: npt.ArrayLike) -> FloatArray:
         s = np.clip(np.asarray(s_m, dtype=float), 0.0, self.length_m)

@@ -354,6 +354,14 @@ class SimDrive(SimNode):
         if silent or missed:
             self.trip(DriveFault.COMMUNICATION)
 
+    def excuse_silence(self, stall_ns: int) -> None:
+        """The simulator itself was not running for ``stall_ns`` [ns] (its host did not
+        schedule it): that time does not count as bus silence (a real drive never stalls,
+        and what the master sent meanwhile waits, unread, in the simulator's socket)."""
+        self._last_life_ns += stall_ns
+        if self._consumer_last_ns > 0:
+            self._consumer_last_ns += stall_ns
+
     def tick(self) -> None:
         """The drive's internal cycle without a SYNC (automatic transitions only)."""
         self._advance(self._cw)

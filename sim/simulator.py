@@ -58,6 +58,10 @@ _SDO_TX = 0x580
 #: wall-clock housekeeping period (heartbeats when idle, communication-loss watchdog) [s]
 TICK_S = 0.01
 
+#: a gap between two housekeeping ticks beyond this [wall ns] is the simulator not running
+#: (its host did not schedule it): the communication-loss watchdog does not count it
+STALL_NS = 4 * int(TICK_S * 1e9)
+
 #: while SYNCs came within this long [wall ns], heartbeats follow the bus clock alone (more
 #: than a lockstep controller waits for a lost SYNC's answers, control.lockstep_timeout_ms)
 SYNC_FLOW_NS = 1_000_000_000
@@ -217,6 +221,8 @@ class Simulator:
     def _init_lockstep_state(self, frame_loss: FrameLoss | None) -> None:
         #: armed until the first commanded torque (FrameLoss)
         self._frame_loss = frame_loss if frame_loss is not None and frame_loss.rate > 0 else None
+        #: wall time of the last housekeeping tick [ns] (-1: none yet), see STALL_NS
+        self._last_tick_wall_ns = -1
         #: wall time of the last SYNC [ns] (heartbeats on the bus clock while SYNCs flow)
         self._last_sync_wall_ns = -SYNC_FLOW_NS
         #: bus time the heartbeats are phased to (-1: none yet, multiples of the period)
@@ -362,17 +368,22 @@ class Simulator:
         """Wall-clock housekeeping: heartbeats and drive cycles while no SYNC flows (while
         SYNCs flow both go with the bus clock, in :meth:`_on_sync`, so that a lockstep
         trial's automatic drive transitions, e.g. the end of a quick stop, fall on the same
-        SYNC every run), and the communication-loss watchdog always, unless ``comm_watchdog``
-        is off: the in-process twin, where the controller steps the simulator in its own
+        SYNC every run), and the communication-loss watchdog always (a gap between ticks
+        beyond STALL_NS is the simulator's own stall and not counted as silence: the frames
+        sent meanwhile wait in its socket), unless ``comm_watchdog`` is off: the in-process twin, where the controller steps the simulator in its own
         thread, so a host that stalls the controller stalls the bus with it and the silence
         is not a lost bus."""
         with self._lock:
             wall = self._wall()
             flowing = wall - self._last_sync_wall_ns < SYNC_FLOW_NS
+            last, self._last_tick_wall_ns = self._last_tick_wall_ns, wall
+            stall_ns = wall - last - int(TICK_S * 1e9) if last >= 0 else 0
             for d in self.drives:
                 if not flowing or d.state is DriveState.FAULT_REACTION_ACTIVE:
                     d.tick()  # a fault reaction (e.g. the watchdog's) ends on the wall clock
                 if self.comm_watchdog:
+                    if stall_ns > STALL_NS:
+                        d.excuse_silence(stall_ns)
                     d.check_comm(wall)
             if flowing:
                 return

@@ -11,7 +11,7 @@ from typing import Any
 import can
 
 from drivers.config import SeekerConfig
-from sim.simulator import Simulator
+from sim.simulator import TICK_S, Simulator
 
 
 class CaptureBus(can.BusABC):
@@ -48,6 +48,15 @@ class Master:
         self.sim = Simulator(self.cfg, wall_clock_ns=self.clock, **sim_kwargs)
         self.bus = CaptureBus()
         self.sim.connect(self.bus)
+
+    def idle(self, ms: float) -> None:
+        """Let ``ms`` of wall clock pass as the simulator's housekeeping thread sees it: a
+        tick every TICK_S (a single jump would be the simulator's own stall)."""
+        step_ns = int(TICK_S * 1e9)
+        end = self.clock.now_ns + int(ms * 1e6)
+        while self.clock.now_ns < end:
+            self.clock.now_ns = min(self.clock.now_ns + step_ns, end)
+            self.sim.tick()
 
     def frame(self, cob_id: int, data: bytes = b"") -> None:
         self.sim.handle(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))

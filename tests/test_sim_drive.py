@@ -203,26 +203,40 @@ def test_communication_loss_on_the_wall_clock_trips_with_emcy_8130() -> None:
     m.enable(1, 2)
     m.sync(5)
     mark = m.mark()
-    m.clock.now_ns += (CFG.drives[0].comm_timeout_ms - 50) * 1_000_000
-    m.sim.tick()
+    m.idle(CFG.drives[0].comm_timeout_ms - 50)
     assert m.sim.drives[0].state is DriveState.OPERATION_ENABLED
     m.frame(0x77F, b"\x05")  # a master heartbeat is a life sign too
-    m.clock.now_ns += 100 * 1_000_000
-    m.sim.tick()
+    m.idle(100)
     assert m.sim.drives[0].state is DriveState.OPERATION_ENABLED
     # and so is an RPDO of the drive's own (a lost SYNC then does not count as silence), for
     # that drive only
-    m.clock.now_ns += (CFG.drives[0].comm_timeout_ms - 50) * 1_000_000
+    m.idle(CFG.drives[0].comm_timeout_ms - 150)  # 450 ms since the heartbeat
     m.frame(0x201, b"\x00\x00")
-    m.clock.now_ns += 100 * 1_000_000
-    m.sim.tick()
-    m.sim.tick()
+    m.idle(100)
     assert [d.state for d in m.sim.drives] == [DriveState.OPERATION_ENABLED, DriveState.FAULT]
     mark = m.mark()
-    m.clock.now_ns += CFG.drives[0].comm_timeout_ms * 1_000_000
-    m.sim.tick()
-    m.sim.tick()
+    m.idle(CFG.drives[0].comm_timeout_ms + 20)
     assert [d.state for d in m.sim.drives] == [DriveState.FAULT, DriveState.FAULT]
+    assert decode_emcy(m.sent(0x81, mark)[0]).error_code == 0x8130
+
+
+def test_the_simulators_own_stall_is_no_communication_loss() -> None:
+    """A gap between two housekeeping ticks is the simulator itself not running (a loaded
+    host did not schedule its process): what the master sent meanwhile waits unread in its
+    socket, so that time is not bus silence. Silence while it runs still trips."""
+    m = Master()
+    m.enable(1, 2)
+    m.sync(5)
+    m.idle(10)
+    m.clock.now_ns += 3 * CFG.drives[0].comm_timeout_ms * 1_000_000  # the process stalled
+    m.sim.tick()
+    assert [d.state for d in m.sim.drives] == [DriveState.OPERATION_ENABLED] * 2
+    m.sync(1)  # the SYNC that waited in the socket
+    m.idle(CFG.drives[0].comm_timeout_ms - 50)
+    assert [d.state for d in m.sim.drives] == [DriveState.OPERATION_ENABLED] * 2
+    mark = m.mark()
+    m.idle(100)  # now the master is silent while the simulator runs
+    assert [d.state for d in m.sim.drives] == [DriveState.FAULT] * 2
     assert decode_emcy(m.sent(0x81, mark)[0]).error_code == 0x8130
 
 
@@ -343,9 +357,8 @@ def test_heartbeat_consumer_0x1016_trips_when_the_master_heartbeat_stops() -> No
     mark = m.mark()
     m.frame(0x77F, b"\x05")  # arms the consumer
     for _ in range(5):  # SYNCs keep the generic watchdog quiet; only the heartbeat stops
-        m.clock.now_ns += 40_000_000
+        m.idle(40)
         m.sync(1)
-        m.sim.tick()
     assert m.sim.drives[0].state is DriveState.FAULT
     assert m.sim.drives[1].state is DriveState.OPERATION_ENABLED  # no consumer configured
     assert decode_emcy(m.sent(0x81, mark)[0]).error_code == 0x8130
