@@ -370,8 +370,8 @@ class Simulator:
         trial's automatic drive transitions, e.g. the end of a quick stop, fall on the same
         SYNC every run), and the communication-loss watchdog always (a gap between ticks
         beyond STALL_NS is the simulator's own stall and not counted as silence: the frames
-        sent meanwhile wait in its socket), unless ``comm_watchdog`` is off: the in-process twin, where the controller steps the simulator in its own
-        thread, so a host that stalls the controller stalls the bus with it and the silence
+        sent meanwhile wait in its socket), unless ``comm_watchdog`` is off: the in-process
+        twin, where the controller steps the simulator in its own thread, so a host that stalls the controller stalls the bus with it and the silence
         is not a lost bus."""
         with self._lock:
             wall = self._wall()
