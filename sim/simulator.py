@@ -371,8 +371,8 @@ class Simulator:
         SYNC every run), and the communication-loss watchdog always (a gap between ticks
         beyond STALL_NS is the simulator's own stall and not counted as silence: the frames
         sent meanwhile wait in its socket), unless ``comm_watchdog`` is off: the in-process
-        twin, where the controller steps the simulator in its own thread, so a host that stalls the controller stalls the bus with it and the silence
-        is not a lost bus."""
+        twin, where the controller steps the simulator in its own thread, so a host that
+        stalls the controller stalls the bus with it and the silence is not a lost bus."""
         with self._lock:
             wall = self._wall()
             flowing = wall - self._last_sync_wall_ns < SYNC_FLOW_NS
