@@ -352,6 +352,13 @@ class SimDrive(SimNode):
             and wall_ns - self._consumer_last_ns > self._consumer_ms * 1_000_000
         )
         if silent or missed:
+            log.warning(
+                "%s (node %d): communication loss, %s for %.0f ms: EMCY 0x8130",
+                self.cfg.name,
+                self.node_id,
+                "no SYNC, RPDO or master heartbeat" if silent else "the consumed heartbeat",
+                (wall_ns - (self._last_life_ns if silent else self._consumer_last_ns)) / 1e6,
+            )
             self.trip(DriveFault.COMMUNICATION)
 
     def excuse_silence(self, stall_ns: int) -> None:
