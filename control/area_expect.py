@@ -55,20 +55,22 @@ def naive_profile(ap: AreaPlan, accel_mps2: float, offset_m: float) -> Profile:
 def area_path_plan(cfg: SeekerConfig, ap: AreaPlan | None = None) -> PathPlan:
     """The area plan of the configuration (``ap``: already planned for it) as a PathPlan: its
     profile and the naive one, each with :func:`expected_time_s` (the localisation
-    included). Computed once per configuration in a thread."""
-    cache: dict[str, PathPlan] = _PATH_PLANS.__dict__.setdefault("plans", {})
+    included). Computed once per configuration in a process (a PathPlan is read-only; its
+    expected times predict hundreds of trials)."""
     key = repr(cfg)
-    pp = cache.get(key)
-    if pp is None:
-        pp = _area_path_plan(cfg, plan_area(cfg) if ap is None else ap)
-        if len(cache) > 8:
-            cache.clear()
-        cache[key] = pp
+    with _PATH_PLANS_LOCK:
+        pp = _PATH_PLANS.get(key)
+        if pp is None:
+            pp = _area_path_plan(cfg, plan_area(cfg) if ap is None else ap)
+            if len(_PATH_PLANS) > 8:
+                _PATH_PLANS.clear()
+            _PATH_PLANS[key] = pp
     return pp
 
 
-#: area path plans by configuration, per thread
-_PATH_PLANS = threading.local()
+#: area path plans by configuration (its repr), in this process
+_PATH_PLANS: dict[str, PathPlan] = {}
+_PATH_PLANS_LOCK = threading.Lock()
 
 
 def _area_path_plan(cfg: SeekerConfig, ap: AreaPlan) -> PathPlan:

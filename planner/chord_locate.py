@@ -409,16 +409,18 @@ class LocateModel:
     def _comparator_after(self, traj: Trajectory, dur: float, coin: Point) -> bool:
         """The sensor's comparator at the end of traj, off at its start (just switched off)."""
         r, thr_off = self.locator.r_m, self.locator.r_m + self.locator.h_m
-        on = False
         at = traj.at_time
-        for ts in np.arange(0.0, dur + self.period_s, self.period_s * 0.5):
-            (x, y), _, _ = at(min(float(ts), dur))
+        # sampled every half period from the start, the comparator switches on below r and
+        # off beyond r + h whatever its state, and holds in between: its state at the end is
+        # that of the last sample outside the band (off when there is none), found from the end
+        for ts in np.arange(0.0, dur + self.period_s, self.period_s * 0.5)[::-1].tolist():
+            (x, y), _, _ = at(min(ts, dur))
             d = math.hypot(x - coin[0], y - coin[1])
-            if on and d > thr_off:
-                on = False
-            elif not on and d < r:
-                on = True
-        return on
+            if d < r:
+                return True
+            if d > thr_off:
+                return False
+        return False
 
     def _first_edge_s(self, traj: Trajectory, dur: float, coin: Point, on: bool) -> float:
         """Time [s] of the first comparator edge along traj from state ``on`` (NaN: none)."""
