@@ -1,6 +1,6 @@
 """Raster trials on the embedded simulator (issue 7 Must show): coins at random points of the
 rectangle are all found, returned to within 5 mm, in a total time within 5 % of the
-prediction; the MCAP log carries the raster for the 3D scene. About 25 s (the campaigns:
+prediction; the MCAP log carries the raster for the 3D scene (the campaigns:
 test_raster_campaign.py)."""
 
 from __future__ import annotations
@@ -95,11 +95,14 @@ def test_coverage_raster_ends_over_every_coin_at_the_edges_and_between_passes() 
     """The default configuration's raster (25 mm passes, 15 mm sensor) locates the coin by its
     chord and the cross move: at rest over it (found, final error within the tolerance) for
     coins at the rectangle's corners and edges, under the first and last pass and exactly
-    between two passes, in the predicted time."""
+    between two passes, in the predicted time. On the in-process twin (the same frames and
+    results as over the wire: tests/test_twin_equivalence.py runs a raster trial both ways;
+    the trials of the test at the top of this file run over the wire)."""
     ap = plan_area(DEFAULT)
     assert ap.path.spacing_m == pytest.approx(0.025) and ap.chord is not None
     for name, coin in _edge_coins():
-        res = run_trial(TrialRequest("optimal", CoinInPlane(*coin), config=DEFAULT, seed=1))
+        req = TrialRequest("optimal", CoinInPlane(*coin), config=DEFAULT, seed=1, twin=True)
+        res = run_trial(req)
         assert res.found and res.stop_reason.value == "completed_found", (name, res.stop_message)
         assert res.final_error_m is not None, name
         assert res.final_error_m <= DEFAULT.control.found_tolerance_m, (name, res.final_error_m)
