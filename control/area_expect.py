@@ -15,7 +15,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from control.plans import AreaPlan, plan_area, random_coins_m
+from control.coins import random_coins_m
+from control.plans import AreaPlan, plan_area
 from drivers.config import SeekerConfig
 from drivers.errors import TrialError
 from planner.errors import PlanningError

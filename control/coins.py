@@ -1,13 +1,17 @@
 """The coin a trial takes and where a plan places it: :class:`CoinOnPath` (a line trial's
 coin at a path coordinate), :class:`CoinInPlane` (an area trial's coin at a point),
 :class:`Placement` (where and when the search finds it), and :func:`check_in_rectangle`
-(a raster's coin inside its rectangle). :mod:`control.plans` plans on them."""
+(a raster's coin inside its rectangle); :func:`random_coins_m` and
+:func:`rectangle_test_coins_m` draw coins over a rectangle. :mod:`control.plans` plans on
+them."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 from enum import StrEnum
+
+import numpy as np
 
 from drivers.errors import TrialError
 
@@ -69,3 +73,21 @@ def check_in_rectangle(
             f"y {y0:g}..{y0 + h:g} m (path.raster_origin_m/raster_size_m): pass a point inside"
         )
     return x, y
+
+
+def random_coins_m(
+    origin_m: tuple[float, float], size_m: tuple[float, float], n: int, seed: int
+) -> list[tuple[float, float]]:
+    """n coin positions [m] uniform over the rectangle (seeded, reproducible)."""
+    rng = np.random.default_rng(seed)
+    x = origin_m[0] + rng.uniform(0.0, size_m[0], n)
+    y = origin_m[1] + rng.uniform(0.0, size_m[1], n)
+    return [(float(a), float(b)) for a, b in zip(x, y, strict=True)]
+
+
+def rectangle_test_coins_m(
+    origin_m: tuple[float, float], size_m: tuple[float, float]
+) -> list[tuple[float, float]]:
+    """The rectangle's corners and edge midpoints [m]: coins an envelope always tries."""
+    (x0, y0), (w, h) = origin_m, size_m
+    return [(x0 + fx * w, y0 + fy * h) for fx in (0.0, 0.5, 1.0) for fy in (0.0, 0.5, 1.0)]

@@ -30,6 +30,8 @@ from control.coins import (
     PathKind,
     Placement,
     check_in_rectangle,
+    random_coins_m,
+    rectangle_test_coins_m,
 )
 from control.feedback import detect_latency_s
 from control.path_setup import (
@@ -527,14 +529,6 @@ def with_chord(ap: AreaPlan, cfg: SeekerConfig) -> AreaPlan:
     return replace(ap, chord=chord, model=model, bounds=bounds)
 
 
-def rectangle_test_coins_m(
-    origin_m: tuple[float, float], size_m: tuple[float, float]
-) -> list[tuple[float, float]]:
-    """The rectangle's corners and edge midpoints [m]: coins the envelope always tries."""
-    (x0, y0), (w, h) = origin_m, size_m
-    return [(x0 + fx * w, y0 + fy * h) for fx in (0.0, 0.5, 1.0) for fy in (0.0, 0.5, 1.0)]
-
-
 def chord_envelope_m(ap: AreaPlan, coins_m: list[tuple[float, float]]) -> tuple[Box, float]:
     """(box of the path and every move after a chord, its largest excursion past the path's
     box) [m] over the predicted trials of coins_m (the chord's returns and cross moves)."""
@@ -576,16 +570,6 @@ def return_envelope_m(ap: AreaPlan, coins_m: FloatArray) -> tuple[Box, float]:
             by0, by1 = min(by0, qy), max(by1, qy)
     runout = max(x0 - bx0, y0 - by0, bx1 - x1, by1 - y1, 0.0)
     return (bx0, by0, bx1, by1), runout
-
-
-def random_coins_m(
-    origin_m: tuple[float, float], size_m: tuple[float, float], n: int, seed: int
-) -> list[tuple[float, float]]:
-    """n coin positions [m] uniform over the rectangle (seeded, reproducible)."""
-    rng = np.random.default_rng(seed)
-    x = origin_m[0] + rng.uniform(0.0, size_m[0], n)
-    y = origin_m[1] + rng.uniform(0.0, size_m[1], n)
-    return [(float(a), float(b)) for a, b in zip(x, y, strict=True)]
 
 
 # --------------------------------------------------------------------------- the decision

@@ -10,7 +10,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from control.plans import plan_area, random_coins_m
+from control.coins import random_coins_m
+from control.plans import plan_area
 from drivers.config import SeekerConfig
 from planner.chord_locate import (
     ChordLocator,

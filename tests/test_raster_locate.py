@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from control.plans import plan_area, random_coins_m
+from control.coins import random_coins_m
+from control.plans import plan_area
 from control.reference import Phase, ReferenceStreamer
 from drivers.validation import load_config
 from planner.localize import CoinLocator, DetectionGeometry, rectangle_support

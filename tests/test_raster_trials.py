@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from control.coins import CoinInPlane
-from control.plans import plan_area, random_coins_m
+from control.coins import CoinInPlane, random_coins_m
+from control.plans import plan_area
 from drivers.config import SeekerConfig
 from drivers.validation import load_config
 from tools.recording.mcap_read import read_mcap

@@ -122,8 +122,9 @@ def import_graph(sources: dict[str, tuple[str, bool]]) -> dict[str, set[str]]:
                 for target in _imported(node, name, is_package):
                     if target in sources and target != name:
                         edges.add(target)
-        # `from pkg import mod` names pkg and pkg.mod: the edge is to the module
-        graph[name] = {t for t in edges if not any(u.startswith(f"{t}.") for u in edges)}
+        # `from pkg import mod` runs pkg's __init__ too: edges to both (`import pkg.mod as m`
+        # names the module alone: a module of pkg reaches its sibling without the package)
+        graph[name] = edges
     return graph
 
 
@@ -202,8 +203,21 @@ def test_the_import_graph_holds_imports_inside_functions_and_relative_ones() -> 
         "p.c": ("X = 1\n\nclass K:\n    def m(self):\n        import p.a\n", False),
     }
     graph = import_graph(sources)
-    assert graph == {"p": set(), "p.a": {"p.b"}, "p.b": {"p.c"}, "p.c": {"p.a"}}
+    assert graph == {"p": set(), "p.a": {"p", "p.b"}, "p.b": {"p.c"}, "p.c": {"p.a"}}
     assert find_circles(graph) == [["p.a", "p.b", "p.c", "p.a"]]
+
+
+def test_from_a_package_import_a_module_runs_the_package_too() -> None:
+    """`from q import b` executes q/__init__.py: when that imports the importer, it is a
+    circle (the one tools.cli and its argument modules had); `import q.b as b` is none."""
+    sources = {
+        "q": ("from q.a import A\n", True),
+        "q.a": ("from q import b\n\nA = 1\n", False),
+        "q.b": ("B = 2\n", False),
+    }
+    assert find_circles(import_graph(sources)) == [["q", "q.a", "q"]]
+    sources["q.a"] = ("import q.b as b\n\nA = 1\n", False)
+    assert find_circles(import_graph(sources)) == []
 
 
 def test_there_are_no_import_circles() -> None:

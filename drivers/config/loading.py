@@ -20,7 +20,7 @@ from typing import Any
 
 from pydantic import TypeAdapter, ValidationError
 
-from drivers.config import relations
+import drivers.config.relations as relations
 from drivers.config.allowed import allowed_text
 from drivers.config.schema import (
     DRIVE_NAMES,

@@ -17,9 +17,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from control.coins import CoinInPlane, CoinOnPath
+from control.coins import CoinInPlane, CoinOnPath, random_coins_m
 from control.path_setup import RADIUS_OPTIMAL
-from control.plans import random_coins_m
 from drivers.config import SeekerConfig
 from drivers.errors import ConfigError, SeekerError
 from planner.policies import Policy
