@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -61,13 +62,37 @@ def test_real_trial_file_conforms_and_holds_every_cyclic_frame(trial: Any) -> No
                 assert all(f in obj for f in fields), (m.topic, where)
     frames = Counter((m.data["id"], m.data["direction"]) for m in c.topic("/can/raw"))
     cycles = result["cycles"]
-    # every SYNC and torque RPDO the controller sent, every motion TPDO it received
+    # every SYNC and torque RPDO the controller sent; the motion TPDOs it read (over the wire
+    # the answers to the last SYNCs may still be on their way when the loop ends: the twin's
+    # file below holds every one)
     sync = CFG.control.sync_cob_id
     assert frames[(sync, "tx")] == cycles
     for d in CFG.drives:
         assert d.rpdo_torque is not None and d.tpdo_motion is not None
         assert frames[(d.rpdo_torque.cob_id, "tx")] == cycles
-        assert frames[(d.tpdo_motion.cob_id, "rx")] >= cycles - 1
+        assert 0 < frames[(d.tpdo_motion.cob_id, "rx")] <= cycles
+    assert 0 < len(c.topic("/joint_states")) == len(c.topic("/task")) <= cycles
+
+
+def test_a_twin_trials_file_holds_every_cyclic_frame(tmp_path: Path) -> None:
+    """On the twin every answer arrives before the next SYNC goes (the wire's frames, in
+    lockstep: tests/test_twin_equivalence.py): one SYNC, two torque RPDOs and two motion
+    TPDOs per cycle, a joint state and a task message per cycle."""
+    from tools.trial.runner import TrialRequest, run_trial
+
+    path = tmp_path / "twin.mcap"
+    req = TrialRequest("bang-bang", CoinOnPath(0.3), config=CFG, out_path=str(path), seed=3)
+    result = run_trial(replace(req, twin=True))
+    assert result.found and result.recorder_dropped == 0
+    c = read_mcap(path)
+    assert c.complete
+    frames = Counter((m.data["id"], m.data["direction"]) for m in c.topic("/can/raw"))
+    cycles = result.cycles
+    assert frames[(CFG.control.sync_cob_id, "tx")] == cycles
+    for d in CFG.drives:
+        assert d.rpdo_torque is not None and d.tpdo_motion is not None
+        assert frames[(d.rpdo_torque.cob_id, "tx")] == cycles
+        assert frames[(d.tpdo_motion.cob_id, "rx")] == cycles
     assert len(c.topic("/joint_states")) == len(c.topic("/task")) >= cycles - 1
 
 

@@ -86,6 +86,9 @@ for i in range(rounds):
     except KeyboardInterrupt:
         code = 130 if code is None else code
     print(f"exit {i} {code}", flush=True)
+# the last round may end before its signal is sent: a signal that comes after it must find
+# this process still here (a Python that is finalising has restored the default actions)
+sys.stdin.read()
 """
 
 
@@ -103,7 +106,8 @@ class Child:
             argv,
             cwd=ROOT,
             env=_env(),
-            stdin=subprocess.DEVNULL,
+            # _LOOP's end waits for its stdin, closed by wait(); a command gets none
+            stdin=subprocess.PIPE if _LOOP in argv else subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=self._err,
             text=True,
@@ -144,6 +148,8 @@ class Child:
         pytest.fail(f"{what}; last stdout lines:\n{tail}\nstderr tail:\n{err}")
 
     def wait(self) -> int:
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
         try:
             return self.proc.wait(DEADLINE_S)
         except subprocess.TimeoutExpired:
