@@ -24,8 +24,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+if str(ROOT) not in sys.path:  # appended: a checkout already first on sys.path wins
+    sys.path.append(str(ROOT))
 
 from drivers.config import SeekerConfig  # noqa: E402
 from drivers.robot import load_robot  # noqa: E402
