@@ -112,6 +112,13 @@ class LocalPort:
             return
         self._server._submit_local(self, msg)
 
+    def send_frame(self, cob_id: int, data: bytes) -> None:
+        """:meth:`send` of a standard data frame given by COB-ID and data (no Message object:
+        the simulated nodes' hot path); the same checks, counts and ENOBUFS."""
+        if self.closed:
+            return
+        self._server._submit_standard(self, cob_id, data)
+
     def close(self) -> None:
         """Detach from the bus."""
         if not self.closed:
@@ -284,9 +291,18 @@ class BusServer:
         twin (tools.trial.twin), a server that is never started (no sockets, no dispatch thread).
         The same routing, fault injection and arbitration as the dispatch loop; call it from
         one thread at a time."""
-        self._drain_inbox()
-        self._release_delayed()
-        self._release_arbitrated()
+        if self._inbox:
+            self._drain_inbox()
+        if self._delayed.pending:
+            self._release_delayed()
+        if self._arbiter is not None:
+            self._release_arbitrated()
+
+    def idle(self) -> bool:
+        """Nothing to dispatch: no frame sent and not yet dispatched, none delayed or
+        waiting for arbitration (a :meth:`pump` now would do nothing)."""
+        arb = self._arbiter
+        return not (self._inbox or self._delayed.pending or (arb is not None and arb.pending))
 
     def attach_local(self, name: str) -> LocalPort:
         """A new in-process node on this bus (see :class:`LocalPort`)."""
@@ -390,6 +406,18 @@ class BusServer:
         if msg.arbitration_id < 0 or msg.arbitration_id > (0x1FFFFFFF if ext else 0x7FF):
             self._bad += 1
             return
+        self._enqueue(port, msg.arbitration_id, ext, bytes(msg.data))
+
+    def _submit_standard(self, port: LocalPort, cob_id: int, data: bytes) -> None:
+        """:meth:`_submit_local` of a standard data frame (COB-ID, data)."""
+        if self._stopped:
+            return
+        if len(data) > 8 or cob_id < 0 or cob_id > 0x7FF:
+            self._bad += 1
+            return
+        self._enqueue(port, cob_id, False, bytes(data))
+
+    def _enqueue(self, port: LocalPort, arb: int, ext: bool, data: bytes) -> None:
         tx = port.tx
         with self._submit_lock:  # a port may send from several threads
             if tx.in_flight >= self.max_pending:
@@ -400,9 +428,9 @@ class BusServer:
                     error_code=errno.ENOBUFS,
                 )
             tx.accepted += 1
-            self._inbox.append((port, msg.arbitration_id, ext, bytes(msg.data), time.monotonic()))
-        if threading.get_ident() != self._thread_id:
-            self._transport.wake()
+            self._inbox.append((port, arb, ext, data, time.monotonic()))
+        if self._running and threading.get_ident() != self._thread_id:
+            self._transport.wake()  # a started server's dispatch thread takes it
 
     def _detach_local(self, port: LocalPort) -> None:
         with self._ports_lock:
@@ -501,23 +529,32 @@ class BusServer:
 
     def _drain_inbox(self) -> None:
         inbox = self._inbox
+        faults, delayed = self._faults, self._delayed
         while inbox:
             port, arb, ext, data, ts = inbox.popleft()
-            self._dispatch(_Frame(arb, ext, data, ts, port))
+            if self._arbiter is None and not faults.armed and not delayed.active:
+                self._deliver_now(arb, ext, data, ts, port)  # _dispatch's path, no fault on
+            else:
+                self._dispatch(_Frame(arb, ext, data, ts, port))
 
     def _deliver(self, frame: _Frame) -> None:
-        ext = frame.is_extended_id
-        ts = frame.timestamp_s
+        self._deliver_now(
+            frame.arbitration_id, frame.is_extended_id, frame.data, frame.timestamp_s, frame.origin
+        )
+
+    def _deliver_now(
+        self, arb_id: int, ext: bool, data: bytes, ts: float, origin: Client | LocalPort
+    ) -> None:
+        """The frame is on the wire at ``ts`` [monotonic s]: to every other participant."""
         if ts < self._last_ts:  # a frame released by arbitration went out before it
             ts = self._last_ts
         self._last_ts = ts
-        self._load.count(ext, len(frame.data))
-        origin = frame.origin
+        self._load.count(ext, len(data))
         origin.tx.done += 1
         ts += self._wall_offset_s  # on the wire: wall-clock time
         transport = self._transport
         if transport.clients:  # no socketcand client (the twin): no line to format
-            transport.broadcast(origin, (frame.arbitration_id, ext, frame.data, ts))
+            transport.broadcast(origin, (arb_id, ext, data, ts))
         msg = None  # one Message for every local port, made for the first one
         for port in self._ports:
             on_frame = port.on_frame
@@ -526,9 +563,9 @@ class BusServer:
             if msg is None:
                 msg = can.Message(
                     timestamp=ts,
-                    arbitration_id=frame.arbitration_id,
+                    arbitration_id=arb_id,
                     is_extended_id=ext,
-                    data=frame.data,
+                    data=data,
                     is_rx=True,
                     channel=self.channel,
                 )

@@ -98,6 +98,11 @@ class DelayLine(Generic[T]):
         """A delay is set or frames are still in the line (new frames must queue behind)."""
         return bool(self.delay_ns or self._items)
 
+    @property
+    def pending(self) -> bool:
+        """Frames are in the line."""
+        return bool(self._items)
+
     def push(self, item: T, now_ns: int) -> None:
         self._items.append((now_ns + self.delay_ns, item))
 

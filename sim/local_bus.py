@@ -40,6 +40,13 @@ class LocalBus(can.BusABC):
     def port(self) -> LocalPort:
         return self._port
 
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """python-can's ``recv``; without filters straight from the queue (the frames are
+        already the bus's: nothing to filter or retry)."""
+        if self._filters:
+            return super().recv(timeout)
+        return self._recv_internal(timeout)[0]
+
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:
             if timeout is None:
@@ -63,6 +70,23 @@ class LocalBus(can.BusABC):
                     arbitration_id=msg.arbitration_id,
                     is_extended_id=msg.is_extended_id,
                     data=bytes(msg.data),
+                    is_rx=False,
+                    channel=self.channel,
+                )
+            )
+
+    def send_frame(self, cob_id: int, data: bytes) -> None:
+        """:meth:`send` of a standard data frame (COB-ID, data) without a Message object (the
+        simulated nodes' hot path); the same errors."""
+        if self._port.closed:
+            raise can.CanOperationError(f"local port {self._port.name!r} is closed")
+        self._port.send_frame(cob_id, data)
+        if self._receive_own:
+            self._queue.put(
+                can.Message(
+                    arbitration_id=cob_id,
+                    is_extended_id=False,
+                    data=bytes(data),
                     is_rx=False,
                     channel=self.channel,
                 )

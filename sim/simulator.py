@@ -47,6 +47,7 @@ from drivers.sdo import eds_path as _eds_file
 from drivers.validation import validate
 from sim.arm import ArmSim
 from sim.drive import DriveFault, SimDrive
+from sim.local_bus import LocalBus
 from sim.node import SimNode, load_od
 from sim.sensor import InductiveSensor
 from sim.sim_control import SimControlNode, TrueState
@@ -167,6 +168,8 @@ class Simulator:
         )
         self.network = canopen.Network()
         self._bus: can.BusABC | None = None
+        #: the bus's Message-free send of a standard frame (a local port of the bus server)
+        self._send_frame: Callable[[int, bytes], None] | None = None
         self._lock = threading.RLock()
         send = self._send
         self.drives: tuple[SimDrive, SimDrive] = (self._drive(0), self._drive(1))
@@ -237,6 +240,7 @@ class Simulator:
         """Send through ``bus`` and power the nodes on (boot-up messages)."""
         with self._lock:
             self._bus = bus
+            self._send_frame = bus.send_frame if isinstance(bus, LocalBus) else None
             self.network.bus = bus
             wall = self._wall()
             for node in self.nodes:
@@ -249,8 +253,12 @@ class Simulator:
         bus = self._bus
         if bus is None:
             return
+        send_frame = self._send_frame
         try:
-            bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+            if send_frame is not None:
+                send_frame(cob_id, data)
+            else:
+                bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
         except can.CanError as exc:
             log.warning("simulator: send 0x%03X failed: %s", cob_id, exc)
 
