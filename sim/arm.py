@@ -88,6 +88,21 @@ class ArmSim:
         """Joint torques the motors produce at this instant [N·m] (a copy)."""
         return self._tau.copy()
 
+    def q_list(self) -> list[float]:
+        """Joint angles [rad] as floats."""
+        q: list[float] = self._q.tolist()
+        return q
+
+    def dq_list(self) -> list[float]:
+        """Joint speeds [rad/s] as floats."""
+        dq: list[float] = self._dq.tolist()
+        return dq
+
+    def tau_list(self) -> list[float]:
+        """Motor torques at this instant [N·m] as floats."""
+        tau: list[float] = self._tau.tolist()
+        return tau
+
     def reset(
         self,
         q_rad: tuple[float, float] | np.ndarray,

@@ -102,6 +102,17 @@ _LIVE_TPDO_OBJECTS = (
 _RPDO_OBJECTS = (Obj.TARGET_TORQUE, Obj.CONTROLWORD, Obj.MODES_OF_OPERATION)
 
 
+#: statusword_for(state) per state (the cyclic sample reads it every SYNC)
+_STATUSWORD: dict[DriveState, int] = {st: statusword_for(st) for st in DriveState}
+#: the live objects' indices as plain ints (dict keys read every SYNC)
+_POS = int(Obj.POSITION_ACTUAL)
+_VEL = int(Obj.VELOCITY_ACTUAL)
+_SW = int(Obj.STATUSWORD)
+_TQ = int(Obj.TORQUE_ACTUAL)
+_MODE_DISPLAY = int(Obj.MODES_OF_OPERATION_DISPLAY)
+_ERR = int(Obj.ERROR_CODE)
+
+
 def _wrap_i32(value: int) -> int:
     return ((value + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
 
@@ -111,10 +122,12 @@ def _clamp(value: int, limit: int) -> int:
 
 
 class _Tpdo:
-    __slots__ = ("codec", "counter", "every_n", "objects")
+    __slots__ = ("codec", "cob_id", "counter", "every_n", "objects", "pack")
 
     def __init__(self, codec: PdoCodec) -> None:
         self.codec = codec
+        self.cob_id = codec.cob_id
+        self.pack = codec.layout.pack
         self.every_n = codec.every_n_syncs
         self.objects = tuple(idx for idx, _, _ in codec.mapping)
         self.counter = 0
@@ -165,6 +178,9 @@ class SimDrive(SimNode):
         self.demand_permille = 0
         self.limited = False
         self._cw = 0
+        #: a (state, controlword) next_state keeps (with an unchanged controlword)
+        self._steady_state: DriveState | None = None
+        self._steady_cw = -1
         self._over_ns = 0
         self._counts = 0
         self._velocity_cps = 0.0
@@ -291,7 +307,7 @@ class SimDrive(SimNode):
     # ---- CiA 402
 
     def statusword(self) -> int:
-        sw = statusword_for(self.state)
+        sw = _STATUSWORD[self.state]
         if self.limited and self.state is DriveState.OPERATION_ENABLED:
             sw |= SW_INTERNAL_LIMIT
         return sw
@@ -304,8 +320,13 @@ class SimDrive(SimNode):
 
     def _advance(self, prev_cw: int) -> None:
         old = self.state
-        new = next_state(old, self._cw, prev_cw)
+        cw = self._cw
+        if prev_cw == cw and old is self._steady_state and cw == self._steady_cw:
+            return  # next_state is a pure function: this (state, controlword) stays put
+        new = next_state(old, cw, prev_cw)
         if new is old:
+            if prev_cw == cw:
+                self._steady_state, self._steady_cw = old, cw
             return
         self.state = new
         if old is DriveState.FAULT and new is DriveState.SWITCH_ON_DISABLED:
@@ -399,25 +420,28 @@ class SimDrive(SimNode):
         self._velocity_cps += self._alpha * (raw_cps - self._velocity_cps)
         self._counts = counts
         live = self._live
-        live[Obj.POSITION_ACTUAL] = _wrap_i32(counts)
-        live[Obj.VELOCITY_ACTUAL] = _clamp(round(self._velocity_cps), 0x7FFFFFFF)
-        live[Obj.TORQUE_ACTUAL] = _clamp(round(self.units.permille(tau_joint_nm)), 0x7FFF)
-        live[Obj.STATUSWORD] = self.statusword()
-        live[Obj.MODES_OF_OPERATION_DISPLAY] = self.mode
-        live[Obj.ERROR_CODE] = self.fault.emcy_code if self.fault else 0
+        live[_POS] = _wrap_i32(counts)
+        live[_VEL] = _clamp(round(self._velocity_cps), 0x7FFFFFFF)
+        live[_TQ] = _clamp(round(self.units.permille(tau_joint_nm)), 0x7FFF)
+        sw = _STATUSWORD[self.state]
+        if self.limited and self.state is DriveState.OPERATION_ENABLED:
+            sw |= SW_INTERNAL_LIMIT
+        live[_SW] = sw
+        live[_MODE_DISPLAY] = self.mode
+        live[_ERR] = self.fault.value[0] if self.fault else 0
 
     def transmit(self) -> None:
         """Send the TPDOs due at this SYNC (NMT OPERATIONAL only)."""
-        if not self.operational:
+        if self.nmt_state is not NmtState.OPERATIONAL:
             return
-        live = self._live
+        get = self._live.__getitem__
         for t in self._tpdos:
             if t.every_n is None:
                 continue
             t.counter += 1
             if t.counter >= t.every_n:
                 t.counter = 0
-                self.send(t.codec.cob_id, t.codec.layout.pack(*[live[i] for i in t.objects]))
+                self.send(t.cob_id, t.pack(*map(get, t.objects)))
 
     def latch_demand(self) -> float:
         """At SYNC: run the drive cycle, latch the target, return the joint torque [N·m]

@@ -335,21 +335,23 @@ class Simulator:
         t_ns = self.time_ns
         self.sensor.release_edges(t_ns)
         arm = self.arm
-        q = arm.q_rad
-        tau = arm.tau_applied_nm
+        q0, q1 = arm.q_list()
+        tau0, tau1 = arm.tau_list()
         d1, d2 = self.drives
-        for i, d in enumerate(self.drives):
-            d.note_life_sign(wall)
-            d.sample(float(q[i]), float(tau[i]))
-            d.transmit()
+        d1.note_life_sign(wall)
+        d1.sample(q0, tau0)
+        d1.transmit()
+        d2.note_life_sign(wall)
+        d2.sample(q1, tau1)
+        d2.transmit()
         demand = (d1.latch_demand(), d2.latch_demand())
         self.sensor.begin_period(t_ns)
         arm.step(demand, self._period_s, self.sensor.observe)
         self.time_ns = t_ns + self.period_ns
-        q = arm.q_rad
-        dq = arm.dq_rad_s
-        for i, d in enumerate(self.drives):
-            d.check_motion(float(q[i]), float(dq[i]))
+        q0, q1 = arm.q_list()
+        dq0, dq1 = arm.dq_list()
+        d1.check_motion(q0, dq0)
+        d2.check_motion(q1, dq1)
         self._last_sync_wall_ns = wall
         self._beat_on_bus_clock()
 
