@@ -27,6 +27,11 @@ import pinocchio as pin
 from drivers.errors import ConfigError, TrialError
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+# the Pinocchio functions of the cycle, looked up once
+_compute_all_terms = pin.computeAllTerms
+_frame_jacobian = pin.getFrameJacobian
+_frame_placement = pin.updateFramePlacement
+_frame_classical_acceleration = pin.getFrameClassicalAcceleration
 
 #: |det J| [m²] below which the arm is treated as singular (the 0.30/0.45 m arm has
 #: |det J| = l1·l2·|sin q2| = 0.135·|sin q2|; this is q2 ≈ 0.4°).
@@ -103,18 +108,34 @@ class ComputedTorque:
         self._coulomb = (float(model.friction[0]), float(model.friction[1]))
         self._q = np.zeros(2)
         self._dq = np.zeros(2)
-        self._a0 = np.zeros(2)
-        self.tau_nm = np.zeros(2)
-        #: joint acceleration [rad/s²] the last update asked for (before saturation)
-        self.ddq_rad_s2 = np.zeros(2)
-        self.x_m = np.zeros(2)
-        self.v_mps = np.zeros(2)
-        # the same as floats (the cycle reads these)
+        # the outputs of the last update, as floats (the cycle reads these; the array
+        # properties x_m, v_mps, tau_nm, ddq_rad_s2 give them as arrays)
         self.tool_x_m = self.tool_y_m = 0.0
         self.tool_vx_mps = self.tool_vy_mps = 0.0
         self.tau0_nm = self.tau1_nm = 0.0
+        #: joint acceleration [rad/s²] the last update asked for (before saturation)
         self.ddq0_rad_s2 = self.ddq1_rad_s2 = 0.0
         self._jdqd_x = self._jdqd_y = 0.0
+
+    @property
+    def x_m(self) -> np.ndarray:
+        """Tool position (x, y) [m] of the last update (a new array)."""
+        return np.array((self.tool_x_m, self.tool_y_m))
+
+    @property
+    def v_mps(self) -> np.ndarray:
+        """Tool velocity (vx, vy) [m/s] of the last update (a new array)."""
+        return np.array((self.tool_vx_mps, self.tool_vy_mps))
+
+    @property
+    def tau_nm(self) -> np.ndarray:
+        """Commanded joint torques [N·m] of the last update (a new array)."""
+        return np.array((self.tau0_nm, self.tau1_nm))
+
+    @property
+    def ddq_rad_s2(self) -> np.ndarray:
+        """Joint accelerations [rad/s²] the last update asked for (a new array)."""
+        return np.array((self.ddq0_rad_s2, self.ddq1_rad_s2))
 
     def _friction_nm(self, k: int, dq_rad_s: float) -> float:
         """Model friction torque [N·m] of joint k (viscous + smoothed Coulomb)."""
@@ -125,30 +146,24 @@ class ComputedTorque:
     def _dynamics(self, q0: float, q1: float, dq0: float, dq1: float) -> list[list[float]]:
         """One Pinocchio pass at (q, q̇): ``pin.computeAllTerms`` (kinematics with zero joint
         acceleration, joint Jacobians, M's upper triangle, h = C q̇ + g), then the tool frame's
-        Jacobian, velocity and classical acceleration (J̇q̇). Updates ``x_m``/``v_mps``, keeps
-        M and h in the data and J̇q̇ in ``_jdqd``; returns the 6x2 frame Jacobian as rows
-        (row 0: x, row 1: y)."""
+        Jacobian, velocity and classical acceleration (J̇q̇). Sets the tool pose and velocity
+        floats, keeps M and h in the data and J̇q̇ in ``_jdqd``; returns the 6x2 frame
+        Jacobian as rows (row 0: x, row 1: y)."""
         m, d, f = self.model, self.data, self.frame_id
         qa, dqa = self._q, self._dq
         qa[0] = q0
         qa[1] = q1
         dqa[0] = dq0
         dqa[1] = dq1
-        pin.computeAllTerms(m, d, qa, dqa)
-        jac = pin.getFrameJacobian(m, d, f, _LWA).tolist()
-        p = pin.updateFramePlacement(m, d, f).translation.tolist()
-        acc = pin.getFrameClassicalAcceleration(m, d, f, _LWA).linear.tolist()
+        _compute_all_terms(m, d, qa, dqa)
+        jac: list[list[float]] = _frame_jacobian(m, d, f, _LWA).tolist()
+        px, py, _ = _frame_placement(m, d, f).translation.tolist()
+        acc = _frame_classical_acceleration(m, d, f, _LWA).linear.tolist()
         j0, j1 = jac[0], jac[1]
-        vx = j0[0] * dq0 + j0[1] * dq1  # v = J q̇ (the frame's linear velocity)
-        vy = j1[0] * dq0 + j1[1] * dq1
-        self.tool_x_m = p[0]
-        self.tool_y_m = p[1]
-        self.tool_vx_mps = vx
-        self.tool_vy_mps = vy
-        self.x_m[0] = p[0]
-        self.x_m[1] = p[1]
-        self.v_mps[0] = vx
-        self.v_mps[1] = vy
+        self.tool_x_m = px
+        self.tool_y_m = py
+        self.tool_vx_mps = j0[0] * dq0 + j0[1] * dq1  # v = J q̇ (the frame's linear velocity)
+        self.tool_vy_mps = j1[0] * dq0 + j1[1] * dq1
         self._jdqd_x = acc[0]
         self._jdqd_y = acc[1]
         return jac
@@ -227,7 +242,7 @@ class ComputedTorque:
             t0 = h0 + f0
             t1 = h1 + f1
             ddq0 = ddq1 = 0.0
-            status |= _SINGULAR
+            status = _SINGULAR
         else:
             ddq0 = (j11 * ax - j01 * ay) / det
             ddq1 = (-j10 * ax + j00 * ay) / det
@@ -236,8 +251,6 @@ class ComputedTorque:
             t1 = m01 * ddq0 + m11 * ddq1 + h1 + f1
         self.ddq0_rad_s2 = ddq0
         self.ddq1_rad_s2 = ddq1
-        self.ddq_rad_s2[0] = ddq0
-        self.ddq_rad_s2[1] = ddq1
         lim0, lim1 = self.tau_max_nm
         if t0 > lim0 or t0 < -lim0:
             t0 = math.copysign(lim0, t0)
@@ -250,8 +263,6 @@ class ComputedTorque:
             status |= _SINGULAR
         self.tau0_nm = t0
         self.tau1_nm = t1
-        self.tau_nm[0] = t0
-        self.tau_nm[1] = t1
         return status
 
 
@@ -345,7 +356,7 @@ def torque_envelope(
             ar[1] = sign * accel_mps2 * ty + ky * speed_mps * speed_mps
             ct.update(q, dq, xr, vr, ar)  # x, v equal the reference: pure feedforward
             for k in range(2):
-                r = abs(float(ct.tau_nm[k])) / tau_max_nm[k]
+                r = abs((ct.tau0_nm, ct.tau1_nm)[k]) / tau_max_nm[k]
                 if r > worst[k]:
                     worst[k] = r
                     worst_s[k] = s

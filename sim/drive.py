@@ -122,7 +122,7 @@ def _clamp(value: int, limit: int) -> int:
 
 
 class _Tpdo:
-    __slots__ = ("codec", "cob_id", "counter", "every_n", "objects", "pack")
+    __slots__ = ("cob_id", "codec", "counter", "every_n", "objects", "pack")
 
     def __init__(self, codec: PdoCodec) -> None:
         self.codec = codec

@@ -159,7 +159,17 @@ class InductiveSensor(SimNode):
     def observe(self, t_s: float, q: np.ndarray) -> None:
         """ArmSim observer: evaluate at t_s [s] into the period with joint angles q [rad]."""
         t_ns = self._period_start_ns + round(t_s * 1e9)
-        d = self.distance_at(q)
+        coin = self.coin_m
+        if coin is None:
+            d = math.inf
+        else:  # distance_at(q), inlined (the same operations: 4 calls per period)
+            l1, l2 = self.robot.link_lengths_m
+            q1 = float(q[0])
+            q12 = q1 + float(q[1])
+            d = math.hypot(
+                l1 * math.cos(q1) + l2 * math.cos(q12) - coin[0],
+                l1 * math.sin(q1) + l2 * math.sin(q12) - coin[1],
+            )
         self.distance_m = d
         if self.noise_m > 0.0 and math.isfinite(d):
             d += self._rng.gauss(0.0, self.noise_m)

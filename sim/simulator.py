@@ -124,11 +124,11 @@ def _load_od(path: str, node_id: int) -> Any:
     return _cached((path, node_id), lambda: load_od(path, node_id))
 
 
-
 def true_robot(cfg: SeekerConfig, mass_scale: float, friction_scale: float) -> Robot:
     """The simulated arm: the URDF's (a configuration's identified ``[model]`` is the
     controller's estimate, not the truth), perturbed by the known model error."""
     return load_robot(cfg, mass_scale=mass_scale, friction_scale=friction_scale, identified=False)
+
 
 class Simulator:
     """The simulated arm and its CANopen nodes (see the module docstring)."""
