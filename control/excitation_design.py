@@ -329,3 +329,5 @@ def check_excitation(
         f"the excitation would need {check.peak_torque_nm[j]:.2f} N·m at the {name}, over "
         f"{limits.torque_fraction:.0%} of its torque limit {limits.max_torque_nm[j]:.2f} N·m"
     )
+
+
