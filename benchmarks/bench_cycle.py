@@ -89,10 +89,10 @@ def physics_us(batches: int, steps: int) -> float:
     out = []
     for _ in range(batches):
         arm.reset((0.3, 1.0), (1.0, -1.0))
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for _ in range(steps):
             arm.step((0.5, -0.2), period_s)
-        out.append((time.perf_counter() - t0) * 1e6 / steps)
+        out.append((time.thread_time() - t0) * 1e6 / steps)
     return statistics.median(out)
 
 
@@ -133,12 +133,12 @@ def handle_us(batches: int, steps: int) -> float:
     out = []
     for _ in range(batches):
         sim.reset_arm((0.3, 1.0))
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         for _ in range(steps):
             sim.handle(t1)
             sim.handle(t2)
             sim.handle(sync)
-        out.append((time.perf_counter() - t0) * 1e6 / steps)
+        out.append((time.thread_time() - t0) * 1e6 / steps)
     return statistics.median(out)
 
 
@@ -156,8 +156,24 @@ def _trial(out_path: str | None = None) -> Any:
         seed=1,
         out_path=out_path,
     )
-    r = run_trial(req)
+    import control.loop as loop_mod
+
+    run = loop_mod.ControlLoop._run
+    cpu: dict[str, float] = {}
+
+    def cpu_timed(self: Any, rt: list[str]) -> Any:
+        t0 = time.thread_time()
+        out = run(self, rt)
+        cpu["s"] = time.thread_time() - t0
+        return out
+
+    loop_mod.ControlLoop._run = cpu_timed  # type: ignore[method-assign]
+    try:
+        r = run_trial(req)
+    finally:
+        loop_mod.ControlLoop._run = run  # type: ignore[method-assign]
     assert r.found and r.outcome is not None, r.stop_message
+    r.loop_cpu_us = cpu["s"] * 1e6 / r.outcome.cycles  # type: ignore[attr-defined]
     return r
 
 
@@ -244,9 +260,9 @@ def _instrumented(ledger: _Ledger) -> Iterator[None]:
             setattr(cls, meth, orig)
 
 
-def breakdown_us() -> tuple[dict[str, float], float]:
-    """Exclusive µs per cycle per component over one instrumented lockstep twin trial's
-    loop, and that loop's µs per cycle."""
+def breakdown_us(trials: int = 3) -> tuple[dict[str, float], float]:
+    """Exclusive µs per cycle (wall) per component over ``trials`` instrumented lockstep
+    twin trials' loops, and those loops' µs per cycle."""
     import control.loop as loop_mod
 
     ledger = _Ledger()
@@ -262,46 +278,85 @@ def breakdown_us() -> tuple[dict[str, float], float]:
         window["ns"] = dict(ledger.ns)
         return out
 
+    total_ns: dict[str, int] = {}
+    cycles = 0
     loop_mod.ControlLoop._run = timed_run  # type: ignore[method-assign]
     try:
-        with _instrumented(ledger):  # before the twin is built: it binds Simulator.handle
-            r = _trial()
+        for _ in range(trials):
+            with _instrumented(ledger):  # before the twin is built: it binds Simulator.handle
+                r = _trial()
+            cycles += r.outcome.cycles
+            for k, v in window["ns"].items():
+                total_ns[k] = total_ns.get(k, 0) + v
     finally:
         loop_mod.ControlLoop._run = run  # type: ignore[method-assign]
-    cycles = r.outcome.cycles
-    per = {k: v / 1e3 / cycles for k, v in window["ns"].items()}
+    per = {k: v / 1e3 / cycles for k, v in total_ns.items()}
     return per, sum(per.values())
 
 
 def child(quick: bool) -> dict[str, Any]:
-    """Every figure of one tree, measured in this process (one round)."""
+    """Every figure of one tree, measured in this process (one round). Each figure comes
+    with the floor measured right before and after it (``floor_<figure>``): the load of a
+    shared machine changes within a round, so each ratio uses its own floor."""
     from floor import physics_floor_us
 
     n_b, n_s = (9, 100) if quick else (21, 200)
     trials = 3 if quick else 5
     gc.collect()
-    out: dict[str, Any] = {"floor_us": physics_floor_us(n_b, n_s)}
-    out["physics_us"] = physics_us(n_b, n_s)
-    out["handle_us"] = handle_us(n_b, n_s)
+    out: dict[str, Any] = {}
+
+    def measure(key: str, fn: Callable[[], float]) -> None:
+        before = physics_floor_us(9, 100, cpu=True)
+        out[key] = fn()
+        out[f"floor_{key}"] = 0.5 * (before + physics_floor_us(9, 100, cpu=True))
+
+    measure("floor_us", lambda: physics_floor_us(n_b, n_s, cpu=True))
+    measure("physics_us", lambda: physics_us(n_b, n_s))
+    measure("handle_us", lambda: handle_us(n_b, n_s))
     _trial()  # warm-up: imports, plan cache
-    loops, med, p99 = [], [], []
+    loops: list[float] = []
+    med: list[float] = []
+    p99: list[float] = []
+    floors: list[float] = []
+    walls: list[float] = []
     for _ in range(trials):
+        before = physics_floor_us(9, 100, cpu=True)
         r = _trial()
-        loops.append(r.outcome.wall_s * 1e6 / r.outcome.cycles)
+        floors.append(0.5 * (before + physics_floor_us(9, 100, cpu=True)))
+        loops.append(r.loop_cpu_us)
+        walls.append(r.outcome.wall_s * 1e6 / r.outcome.cycles)
         med.append(r.stats_us["compute_median_us"])
         p99.append(r.stats_us["compute_p99_us"])
-    out["loop_us"] = statistics.median(loops)
-    out["compute_median_us"] = statistics.median(med)
-    out["compute_p99_us"] = statistics.median(p99)
+    figures = (
+        ("loop_us", loops),
+        ("loop_wall_us", walls),
+        ("compute_median_us", med),
+        ("compute_p99_us", p99),
+    )
+    for key, vals in figures:
+        out[key] = statistics.median(vals)
+        out[f"ratio_{key}"] = statistics.median(v / f for v, f in zip(vals, floors, strict=True))
     with tempfile.TemporaryDirectory() as tmp:
         rec = []
+        rec_floors = []
         for i in range(trials):
+            before = physics_floor_us(9, 100, cpu=True)
             r = _trial(str(Path(tmp) / f"t{i}.mcap"))
-            rec.append(r.outcome.wall_s * 1e6 / r.outcome.cycles)
+            rec_floors.append(0.5 * (before + physics_floor_us(9, 100, cpu=True)))
+            rec.append(r.outcome.wall_s * 1e6 / r.outcome.cycles)  # the writer's share: wall
     out["loop_recording_us"] = statistics.median(rec)
+    out["ratio_loop_recording_us"] = statistics.median(
+        v / f for v, f in zip(rec, rec_floors, strict=True)
+    )
+    before = physics_floor_us(9, 100, cpu=True)
     comp, total = breakdown_us()
+    out["floor_components"] = 0.5 * (before + physics_floor_us(9, 100, cpu=True))
     out["components_us"] = comp
     out["instrumented_loop_us"] = total
+    for key in ("floor_us", "physics_us", "handle_us"):
+        out[f"ratio_{key}"] = out[key] / out[f"floor_{key}"]
+    out["ratio_handle_beyond_us"] = (out["handle_us"] - out["physics_us"]) / out["floor_handle_us"]
+    out["ratio_recorder_us"] = out["ratio_loop_recording_us"] - out["ratio_loop_wall_us"]
     return out
 
 
@@ -320,46 +375,80 @@ def _run_child(root: Path, quick: bool) -> dict[str, Any]:
     return result
 
 
-def _median_of(rounds: list[dict[str, Any]], key: str) -> float:
-    return statistics.median(r[key] for r in rounds)
-
-
-def _ratio(rounds: list[dict[str, Any]], fig: Callable[[dict[str, Any]], float]) -> float:
-    """Median over rounds of figure / that round's floor."""
-    return statistics.median(fig(r) / r["floor_us"] for r in rounds)
-
-
 def _rows(rounds: list[dict[str, Any]]) -> list[tuple[str, float, float]]:
-    """(figure, median µs, median ratio to the floor) for one tree."""
-
-    def fig(f: Callable[[dict[str, Any]], float]) -> tuple[float, float]:
-        return statistics.median(f(r) for r in rounds), _ratio(rounds, f)
-
+    """(figure, median µs, median ratio to its own floor) for one tree."""
     rows: list[tuple[str, float, float]] = []
 
-    def add(name: str, f: Callable[[dict[str, Any]], float]) -> None:
-        rows.append((name, *fig(f)))
+    def add(name: str, us: Callable[[dict[str, Any]], float], ratio: str) -> None:
+        """ratio: the child's own ratio key, "comp:" (the breakdown's wall floor) or
+        "share:" (a share of the CPU loop over the round's floor)."""
 
-    add("physics floor (1 RK4 step, 4 x pin.aba)", lambda r: r["floor_us"])
-    add("physics at the default substeps (ArmSim.step)", lambda r: r["physics_us"])
-    add("Simulator.handle per cycle, no bus", lambda r: r["handle_us"])
-    add("  of which beyond physics", lambda r: r["handle_us"] - r["physics_us"])
-    add("controller compute, median", lambda r: r["compute_median_us"])
-    add("controller compute, p99", lambda r: r["compute_p99_us"])
-    add("twin trial loop per cycle (no recording)", lambda r: r["loop_us"])
-    add("twin trial loop per cycle, recording MCAP", lambda r: r["loop_recording_us"])
-    add("  recorder's share (recording - not)", lambda r: r["loop_recording_us"] - r["loop_us"])
+        def ratio_of(r: dict[str, Any]) -> float:
+            if ratio == "comp:":
+                return float(us(r) / r["floor_components"])
+            if ratio == "share:":
+                return float(us(r) / r["floor_us"])
+            return float(r[ratio])
+
+        rows.append(
+            (
+                name,
+                statistics.median(us(r) for r in rounds),
+                statistics.median(ratio_of(r) for r in rounds),
+            )
+        )
+
+    add("physics floor (1 RK4 step, 4 x pin.aba)", lambda r: r["floor_us"], "ratio_floor_us")
+    add(
+        "physics at the default substeps (ArmSim.step)",
+        lambda r: r["physics_us"],
+        "ratio_physics_us",
+    )
+    add("Simulator.handle per cycle, no bus", lambda r: r["handle_us"], "ratio_handle_us")
+    add(
+        "  of which beyond physics",
+        lambda r: r["handle_us"] - r["physics_us"],
+        "ratio_handle_beyond_us",
+    )
+    add("controller compute, median", lambda r: r["compute_median_us"], "ratio_compute_median_us")
+    add("controller compute, p99", lambda r: r["compute_p99_us"], "ratio_compute_p99_us")
+    add("twin trial loop per cycle, CPU (no recording)", lambda r: r["loop_us"], "ratio_loop_us")
+    add(
+        "twin trial loop per cycle, wall (no recording)",
+        lambda r: r["loop_wall_us"],
+        "ratio_loop_wall_us",
+    )
+    add(
+        "twin trial loop per cycle, wall, recording MCAP",
+        lambda r: r["loop_recording_us"],
+        "ratio_loop_recording_us",
+    )
+    add(
+        "  recorder's share (recording - not)",
+        lambda r: r["loop_recording_us"] - r["loop_wall_us"],
+        "ratio_recorder_us",
+    )
     names = list(dict.fromkeys([n for n, _ in WRAPPED] + [GC, REST]))
     for n in names:
-        add(f"  [instrumented] {n}", lambda r, n=n: r["components_us"].get(n, 0.0))
-    add("  [instrumented] sum (the instrumented loop)", lambda r: r["instrumented_loop_us"])
+        add(f"  [share of the CPU loop] {n}", lambda r, n=n: _share_us(r, n), "share:")
+    add(
+        "  [instrumented loop, wall] (wrappers included)",
+        lambda r: r["instrumented_loop_us"],
+        "comp:",
+    )
     return rows
 
 
+def _share_us(r: dict[str, Any], name: str) -> float:
+    """The component's share of the instrumented loop, times the uninstrumented loop's CPU
+    µs per cycle (the wrappers' own cost spreads over their callers)."""
+    return float(r["components_us"].get(name, 0.0) / r["instrumented_loop_us"] * r["loop_us"])
+
+
 def _headline(rounds: list[dict[str, Any]]) -> str:
-    loop_vs_physics = statistics.median(r["physics_us"] / r["loop_us"] for r in rounds)
-    med = _ratio(rounds, lambda r: r["compute_median_us"])
-    p99 = _ratio(rounds, lambda r: r["compute_p99_us"])
+    loop_vs_physics = statistics.median(r["ratio_physics_us"] / r["ratio_loop_us"] for r in rounds)
+    med = statistics.median(r["ratio_compute_median_us"] for r in rounds)
+    p99 = statistics.median(r["ratio_compute_p99_us"] for r in rounds)
     return (
         f"twin loop / physics alone rate {loop_vs_physics:.3f} (target >= 0.4); "
         f"compute median {med:.2f} x floor (<= 1.5), p99 {p99:.2f} x floor (<= 3)"
