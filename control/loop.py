@@ -446,9 +446,15 @@ class ControlLoop:
         xr, yr = ref.x_m.tolist()
         vxr, vyr = ref.v_mps.tolist()
         axr, ayr = ref.a_mps2.tolist()
-        q0, q1 = self.fb.q_rad
-        dq0, dq1 = self.fb.dq_rad_s
-        h0, h1 = self._horizons_s(cycle)
+        fb = self.fb
+        q0, q1 = fb.q_rad
+        dq0, dq1 = fb.dq_rad_s
+        # how far ahead [s] each drive's state is predicted: over the actuation delay, and a
+        # drive whose TPDO of this SYNC is missing is extrapolated from its older sample
+        smp0, smp1 = fb.sample_sync
+        lead_s, period_s, max_age = self._lead_s, self.period_s, self._max_age
+        h0 = lead_s + min(max(cycle + 1 - smp0, 0), max_age) * period_s
+        h1 = lead_s + min(max(cycle + 1 - smp1, 0), max_age) * period_s
         a0, a1 = ct.ddq0_rad_s2, ct.ddq1_rad_s2  # asked for by the last command
         status = ct.update_scalars(
             q0 + dq0 * h0 + 0.5 * a0 * h0 * h0,
@@ -475,18 +481,6 @@ class ControlLoop:
         # a dry run does not move: nothing to track
         self.safety.check_state(cycle, q0, q1, dq0, dq1, x, y, err if self._moves else 0.0)
         return ref_phase
-
-    def _horizons_s(self, cycle: int) -> tuple[float, float]:
-        """How far ahead [s] each drive's state is predicted: over the actuation delay, and a
-        drive whose TPDO of this SYNC is missing is extrapolated from its older sample."""
-        smp = self.fb.sample_sync
-        lead_s = self._lead_s
-        period_s = self.period_s
-        max_age = self._max_age
-        return (
-            lead_s + min(max(cycle + 1 - smp[0], 0), max_age) * period_s,
-            lead_s + min(max(cycle + 1 - smp[1], 0), max_age) * period_s,
-        )
 
     def _record(self, ts_ns: int, t0: float, t1: float, ref_phase: Phase) -> None:
         """The cycle's telemetry (the one call of the sink's cycle())."""
