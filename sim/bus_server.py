@@ -48,6 +48,7 @@ from types import TracebackType
 
 import can
 
+from drivers.budget import NOMINAL_BITS, WORST_BITS
 from drivers.errors import BusError
 from sim.arbitration import Arbiter, ArbitrationSettings, Offer
 from sim.bus_stats import BusStats, LoadCounter, SenderCounters, SenderStats
@@ -549,7 +550,11 @@ class BusServer:
         if ts < self._last_ts:  # a frame released by arbitration went out before it
             ts = self._last_ts
         self._last_ts = ts
-        self._load.count(ext, len(data))
+        load = self._load  # LoadCounter.count, inline
+        n = len(data)
+        load.frames += 1
+        load.bits_worst += WORST_BITS[ext][n]
+        load.bits_nominal += NOMINAL_BITS[ext][n]
         origin.tx.done += 1
         ts += self._wall_offset_s  # on the wire: wall-clock time
         transport = self._transport

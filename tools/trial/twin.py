@@ -57,7 +57,7 @@ class _Pump:
         self._owner = 0
 
     def __call__(self) -> None:
-        if self._server.idle() and not self._lock.locked():
+        if not self._lock.locked() and self._server.idle():
             return  # nothing sent, nothing under way: a pump would do nothing
         me = threading.get_ident()
         if self._owner == me:
