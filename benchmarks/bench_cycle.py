@@ -36,7 +36,7 @@ Rows:
   wrappers cost about a quarter of a µs per call, charged to their callers; the sum is
   the instrumented cycle, shown beside the uninstrumented one;
 - *recorder*: the same trial recording to MCAP (the writer thread shares the GIL) minus
-  without, per cycle.
+  without, per cycle (wall), and the writer thread's own CPU time per cycle.
 """
 
 from __future__ import annotations
@@ -260,6 +260,28 @@ def _instrumented(ledger: _Ledger) -> Iterator[None]:
             setattr(cls, meth, orig)
 
 
+@contextmanager
+def _writer_cpu() -> Iterator[list[float]]:
+    """The recorder's writer thread's CPU time [s], one entry per recorder closed."""
+    from tools.recording.recorder import McapRecorder
+
+    run = McapRecorder._run
+    times: list[float] = []
+
+    def timed(self: Any) -> None:
+        t0 = time.thread_time()
+        try:
+            run(self)
+        finally:
+            times.append(time.thread_time() - t0)
+
+    McapRecorder._run = timed  # type: ignore[method-assign]
+    try:
+        yield times
+    finally:
+        McapRecorder._run = run  # type: ignore[method-assign]
+
+
 def breakdown_us(trials: int = 3) -> tuple[dict[str, float], float]:
     """Exclusive µs per cycle (wall) per component over ``trials`` instrumented lockstep
     twin trials' loops, and those loops' µs per cycle."""
@@ -336,14 +358,20 @@ def child(quick: bool) -> dict[str, Any]:
     for key, vals in figures:
         out[key] = statistics.median(vals)
         out[f"ratio_{key}"] = statistics.median(v / f for v, f in zip(vals, floors, strict=True))
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, _writer_cpu() as writer_s:
         rec = []
         rec_floors = []
+        writer = []
         for i in range(trials):
             before = physics_floor_us(9, 100, cpu=True)
             r = _trial(str(Path(tmp) / f"t{i}.mcap"))
             rec_floors.append(0.5 * (before + physics_floor_us(9, 100, cpu=True)))
             rec.append(r.outcome.wall_s * 1e6 / r.outcome.cycles)  # the writer's share: wall
+            writer.append(writer_s.pop() * 1e6 / r.outcome.cycles)
+    out["writer_cpu_us"] = statistics.median(writer)
+    out["ratio_writer_cpu_us"] = statistics.median(
+        v / f for v, f in zip(writer, rec_floors, strict=True)
+    )
     out["loop_recording_us"] = statistics.median(rec)
     out["ratio_loop_recording_us"] = statistics.median(
         v / f for v, f in zip(rec, rec_floors, strict=True)
@@ -422,6 +450,11 @@ def _rows(rounds: list[dict[str, Any]]) -> list[tuple[str, float, float]]:
         "twin trial loop per cycle, wall, recording MCAP",
         lambda r: r["loop_recording_us"],
         "ratio_loop_recording_us",
+    )
+    add(
+        "  recorder's writer thread, CPU per cycle",
+        lambda r: r["writer_cpu_us"],
+        "ratio_writer_cpu_us",
     )
     add(
         "  recorder's share (recording - not)",
