@@ -18,7 +18,7 @@ import numpy as np
 
 from control.bus_watch import BusWatch
 from control.safety import SafetyMonitor, StopReason
-from control.telemetry import TelemetrySink
+from control.telemetry import NullSink, TelemetrySink
 from drivers.can_errors import flagged_id
 from drivers.cia402 import DriveState, Obj, state_from_statusword
 from drivers.config import SeekerConfig
@@ -89,7 +89,11 @@ class Feedback:
         #: the bus behind the master's own-frame guard (the loop's, if it guarded it)
         self.bus = bus = guard_bus(bus, cfg)
         self.safety = safety
+        #: the safety monitor's feedback watchdog clocks (SafetyMonitor.feedback)
+        self._last_feedback = safety.last_feedback_cycles
         self.sink = sink
+        #: received frames go to the sink (not to a NullSink: nothing to hand over)
+        self._log_frames = not isinstance(sink, NullSink)
         self._s_ref = s_ref
         self._lockstep = lockstep
         self._expect_enabled = expect_enabled
@@ -160,7 +164,8 @@ class Feedback:
             return
         aid = msg.arbitration_id
         data = msg.data
-        self.sink.can_frame(ts_ns, aid, bytes(data), True)
+        if self._log_frames:
+            self.sink.can_frame(ts_ns, aid, bytes(data), True)
         entry = self._dispatch.get(aid)
         if entry is None or msg.is_extended_id:
             return
@@ -176,10 +181,11 @@ class Feedback:
         self.q_rad[idx] = units.q_rad(vals[self._pos_i[idx]])
         self.dq_rad_s[idx] = units.dq_rad_s(vals[self._vel_i[idx]])
         self._got[idx] = True
-        self.n_rx[idx] += 1
-        self.sample_sync[idx] = self.n_rx[idx]
+        n = self.n_rx[idx] + 1
+        self.n_rx[idx] = n
+        self.sample_sync[idx] = n
         self.seen[idx] = True
-        self.safety.feedback(idx, cycle)
+        self._last_feedback[idx] = cycle  # safety.feedback(idx, cycle), inline
 
     def _on_status(self, data: bytearray, idx: int, cycle: int, ts_ns: int, now_ns: int) -> None:
         codec = self._status[idx]

@@ -124,6 +124,8 @@ class ControlLoop:
         self.ct = controller
         self.safety = safety
         self.sink: TelemetrySink = sink if sink is not None else NullSink()
+        #: sent frames go to the sink (not to a NullSink: nothing to hand over)
+        self._log_frames = not isinstance(self.sink, NullSink)
         self.pacing = pacing
         self.actuator: Actuator = actuator if actuator is not None else TorqueActuator()
         #: the arm moves under the torques: track it, and brake it on a controlled stop
@@ -225,7 +227,8 @@ class ControlLoop:
         except (can.CanError, OSError, ValueError):
             self.safety.trip(StopReason.BUS_ERROR, cycle)
             return False
-        self.sink.can_frame(ts_ns, msg.arbitration_id, bytes(msg.data), False)
+        if self._log_frames:
+            self.sink.can_frame(ts_ns, msg.arbitration_id, bytes(msg.data), False)
         return True
 
     def _send_torques(self, t0_nm: float, t1_nm: float, cycle: int, ts_ns: int) -> None:

@@ -167,6 +167,12 @@ class SafetyMonitor:
             self.detail = detail
             self.cycle_at_stop = cycle
 
+    @property
+    def last_feedback_cycles(self) -> list[int]:
+        """The cycle of each drive's last motion TPDO: the live list :meth:`feedback` writes
+        (the receive side writes it in place, on its hot path)."""
+        return self._last_feedback
+
     def feedback(self, drive: int, cycle: int) -> None:
         """Drive ``drive`` (0 shoulder, 1 elbow) delivered its cyclic motion TPDO at ``cycle``."""
         self._last_feedback[drive] = cycle

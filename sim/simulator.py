@@ -366,7 +366,11 @@ class Simulator:
         for node in self.nodes:
             p = node.heartbeat_ms * 1_000_000
             if p > 0:
-                node.poll_heartbeat(t - (t - anchor) % p, 0)
+                bus_ns = t - (t - anchor) % p
+                # poll_heartbeat's bus-clock test first (its wall-clock one, at wall 0, can
+                # be due only if the last wall-clock heartbeat was p ago of time 0)
+                if bus_ns - node._last_hb_bus_ns >= p or -node._last_hb_wall_ns >= p:
+                    node.poll_heartbeat(bus_ns, 0)
 
     def tick(self) -> None:
         """Wall-clock housekeeping: heartbeats and drive cycles while no SYNC flows (while
