@@ -82,29 +82,31 @@ class FaultInjector:
 
 
 class DelayLine(Generic[T]):
-    """Frames held back by ``delay_ns`` each, released in order."""
+    """Frames held back by ``delay_ns`` each, released in order.
+
+    ``active``: a delay is set or frames are still in the line (new frames must queue
+    behind); ``pending``: frames are in the line. Both plain attributes, kept up to date by
+    every method (the bus reads them for every frame)."""
 
     def __init__(self) -> None:
         self.delay_ns = 0
         self._items: collections.deque[tuple[int, T]] = collections.deque()
+        self.active = False
+        self.pending = False
+
+    def _update(self) -> None:
+        self.pending = bool(self._items)
+        self.active = bool(self.delay_ns) or self.pending
 
     def set_delay(self, delay_s: float) -> None:
         if not 0.0 <= delay_s <= MAX_DELAY_S:
             raise BusError(f"delay_s {delay_s} must be within 0..{MAX_DELAY_S:g} s")
         self.delay_ns = round(delay_s * 1e9)
-
-    @property
-    def active(self) -> bool:
-        """A delay is set or frames are still in the line (new frames must queue behind)."""
-        return bool(self.delay_ns or self._items)
-
-    @property
-    def pending(self) -> bool:
-        """Frames are in the line."""
-        return bool(self._items)
+        self._update()
 
     def push(self, item: T, now_ns: int) -> None:
         self._items.append((now_ns + self.delay_ns, item))
+        self._update()
 
     def next_due_ns(self) -> int | None:
         return self._items[0][0] if self._items else None
@@ -112,5 +114,7 @@ class DelayLine(Generic[T]):
     def pop_due(self, now_ns: int) -> T | None:
         """The oldest item whose time has come, or None."""
         if self._items and self._items[0][0] <= now_ns:
-            return self._items.popleft()[1]
+            item = self._items.popleft()[1]
+            self._update()
+            return item
         return None
