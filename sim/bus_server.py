@@ -100,6 +100,9 @@ class LocalPort:
     def __init__(self, server: BusServer, name: str) -> None:
         self.name = name
         self.on_frame: Callable[[can.Message], None] | None = None
+        #: instead of on_frame: called with (COB-ID, extended, data, timestamp [s]) of each
+        #: data frame, no Message made (an in-process node that decodes frames itself)
+        self.on_data: Callable[[int, bool, bytes, float], None] | None = None
         self._server = server
         self.closed = False
         self.callback_errors = 0
@@ -562,8 +565,18 @@ class BusServer:
             transport.broadcast(origin, (arb_id, ext, data, ts))
         msg = None  # one Message for every local port, made for the first one
         for port in self._ports:
+            if port is origin or port.closed:
+                continue
+            on_data = port.on_data
+            if on_data is not None:
+                try:
+                    on_data(arb_id, ext, data, ts)
+                except Exception:
+                    port.callback_errors += 1
+                    log.exception("local port %s: on_data failed", port.name)
+                continue
             on_frame = port.on_frame
-            if port is origin or on_frame is None or port.closed:
+            if on_frame is None:
                 continue
             if msg is None:
                 msg = can.Message(

@@ -266,8 +266,13 @@ class Simulator:
         """Process one received frame (any thread; serialised internally)."""
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             return
-        cob = msg.arbitration_id
-        data = msg.data
+        self.handle_data(msg.arbitration_id, False, msg.data, msg.timestamp)
+
+    def handle_data(self, cob: int, extended: bool, data: bytes | bytearray, ts_s: float) -> None:
+        """:meth:`handle` of a data frame given by its fields (a bus server's local port's
+        ``on_data``: no Message object)."""
+        if extended:
+            return
         with self._lock:
             if cob == self._sync_id:
                 self._on_sync()
@@ -276,7 +281,7 @@ class Simulator:
             elif _SDO_RX < cob <= _SDO_RX + 0x7F:
                 node = self._by_id.get(cob - _SDO_RX)
                 if node is not None and node.sdo_available:
-                    self.network.notify(cob, data, msg.timestamp)
+                    self.network.notify(cob, bytearray(data), ts_s)  # as a Message holds it
                     if self._pending_silence_ms:
                         self._start_silence()
             elif HEARTBEAT_BASE < cob <= HEARTBEAT_BASE + 0x7F:

@@ -3,6 +3,8 @@
 - ``LocalBus.send_frame(cob_id, data)`` (the simulated nodes' Message-free send) puts the
   same frames on the bus as ``send(can.Message(...))``: the same delivered ids, data and
   order, the same load statistics, the same refusal of invalid frames and of a closed port;
+- a local port's ``on_data`` (the twin's simulator: no Message per frame) gets what
+  ``on_frame`` gets;
 - ``LocalBus.recv`` without filters gives what python-can's ``BusABC.recv`` gives, and with
   filters still filters;
 - the bus server's delivery straight from its inbox (no fault, delay or arbitration on) and
@@ -145,3 +147,17 @@ def test_computed_torque_arrays_equal_its_floats() -> None:
     status = ct.update(q, dq, np.array([0.1, 0.4]), np.array([0.5, 0.0]), np.array([1.0, 0.0]))
     assert status & ~1 == 0  # nominal or saturated: a torque was commanded
     assert ct.tau_nm.tolist() == [ct.tau0_nm, ct.tau1_nm]
+
+
+def test_on_data_gets_the_frames_on_frame_gets() -> None:
+    srv = _server()
+    tx = LocalBus(srv.attach_local("tx"))
+    as_msg = LocalBus(srv.attach_local("msg"))
+    raw_port = srv.attach_local("raw")
+    got: list[tuple[int, bytes, bool]] = []
+    raw_port.on_data = lambda cob, ext, data, ts: got.append((cob, bytes(data), ext))
+    for cob, data in FRAMES:
+        tx.send_frame(cob, data)
+    tx.send(can.Message(arbitration_id=0x1ABCDEF, data=b"\x01", is_extended_id=True))
+    srv.pump()
+    assert got == _drain(as_msg) and len(got) == len(FRAMES) + 1

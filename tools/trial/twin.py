@@ -162,7 +162,8 @@ def build_twin(
     pump = _Pump(server)
     sim_port = server.attach_local("simulator")
     sim_bus = LocalBus(sim_port)
-    sim_port.on_frame = sim.handle  # synchronous, in the thread that pumps
+    sim_port.on_frame = None
+    sim_port.on_data = sim.handle_data  # synchronous, in the thread that pumps
     sim.connect(sim_bus)
     pump()  # the boot-up messages go out before the controller joins, as over the wire
     bus = TwinBus(server.attach_local("controller"), pump, cfg.bus.channel)
