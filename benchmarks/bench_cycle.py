@@ -26,9 +26,10 @@ Rows:
   component's functions wrapped in a timer that charges the time spent inside it
   (exclusive of the wrapped functions it calls) to that component: physics
   (``ArmSim.step``), the sensor's substep observer, the simulated nodes beyond physics
-  (``Simulator.handle`` and what it calls unwrapped: drives' sample/transmit/latch, PDO
-  packing, frame objects), the bus (``LocalBus``/``TwinBus`` send and receive,
-  ``BusServer.pump``: routing, fault injection, the controller's receive queue), the
+  (``Simulator.handle``/``handle_data`` and what they call unwrapped: drives'
+  sample/transmit/latch, PDO packing, frame objects), the bus (``LocalBus``/``TwinBus``
+  send and receive, ``BusServer.pump``: routing, fault injection, the controller's receive
+  queue), the
   guarded bus (``GuardedBus`` send/recv: own-frame screening), the controller's feedback
   decoding (``Feedback.collect`` and what it calls), its compute (``ControlLoop._step``
   and what it calls: reference, computed torque, safety, settle), the telemetry calls
@@ -182,6 +183,7 @@ WRAPPED: tuple[tuple[str, str], ...] = (
     ("physics (ArmSim.step)", "sim.arm:ArmSim.step"),
     ("sensor substep observer", "sim.sensor:InductiveSensor.observe"),
     ("simulated nodes beyond physics", "sim.simulator:Simulator.handle"),
+    ("simulated nodes beyond physics", "sim.simulator:Simulator.handle_data"),
     ("bus: local ports, pump, routing", "sim.local_bus:LocalBus.send"),
     ("bus: local ports, pump, routing", "sim.local_bus:LocalBus._recv_internal"),
     ("bus: local ports, pump, routing", "tools.trial.twin:TwinBus.send"),
