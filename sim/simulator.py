@@ -47,6 +47,7 @@ from drivers.sdo import eds_path as _eds_file
 from drivers.validation import validate
 from sim.arm import ArmSim
 from sim.drive import DriveFault, SimDrive
+from sim.local_bus import LocalBus
 from sim.node import SimNode, load_od
 from sim.sensor import InductiveSensor
 from sim.sim_control import SimControlNode, TrueState
@@ -127,11 +128,11 @@ def _load_od(path: str, node_id: int) -> Any:
     return _cached((path, node_id), lambda: load_od(path, node_id))
 
 
-
 def true_robot(cfg: SeekerConfig, mass_scale: float, friction_scale: float) -> Robot:
     """The simulated arm: the URDF's (a configuration's identified ``[model]`` is the
     controller's estimate, not the truth), perturbed by the known model error."""
     return load_robot(cfg, mass_scale=mass_scale, friction_scale=friction_scale, identified=False)
+
 
 class Simulator:
     """The simulated arm and its CANopen nodes (see the module docstring)."""
@@ -171,6 +172,8 @@ class Simulator:
         )
         self.network = canopen.Network()
         self._bus: can.BusABC | None = None
+        #: the bus's Message-free send of a standard frame (a local port of the bus server)
+        self._send_frame: Callable[[int, bytes], None] | None = None
         self._lock = threading.RLock()
         send = self._send
         self.drives: tuple[SimDrive, SimDrive] = (self._drive(0), self._drive(1))
@@ -243,6 +246,7 @@ class Simulator:
         """Send through ``bus`` and power the nodes on (boot-up messages)."""
         with self._lock:
             self._bus = bus
+            self._send_frame = bus.send_frame if isinstance(bus, LocalBus) else None
             self.network.bus = bus
             wall = self._wall()
             for node in self.nodes:
@@ -255,8 +259,12 @@ class Simulator:
         bus = self._bus
         if bus is None:
             return
+        send_frame = self._send_frame
         try:
-            bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+            if send_frame is not None:
+                send_frame(cob_id, data)
+            else:
+                bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
         except can.CanError as exc:
             log.warning("simulator: send 0x%03X failed: %s", cob_id, exc)
 
@@ -264,8 +272,13 @@ class Simulator:
         """Process one received frame (any thread; serialised internally)."""
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
             return
-        cob = msg.arbitration_id
-        data = msg.data
+        self.handle_data(msg.arbitration_id, False, msg.data, msg.timestamp)
+
+    def handle_data(self, cob: int, extended: bool, data: bytes | bytearray, ts_s: float) -> None:
+        """:meth:`handle` of a data frame given by its fields (a bus server's local port's
+        ``on_data``: no Message object)."""
+        if extended:
+            return
         with self._lock:
             if cob == self._sync_id:
                 self._on_sync()
@@ -274,7 +287,7 @@ class Simulator:
             elif _SDO_RX < cob <= _SDO_RX + 0x7F:
                 node = self._by_id.get(cob - _SDO_RX)
                 if node is not None and node.sdo_available:
-                    self.network.notify(cob, data, msg.timestamp)
+                    self.network.notify(cob, bytearray(data), ts_s)  # as a Message holds it
                     if self._pending_silence_ms:
                         self._start_silence()
             elif HEARTBEAT_BASE < cob <= HEARTBEAT_BASE + 0x7F:
@@ -333,21 +346,23 @@ class Simulator:
         t_ns = self.time_ns
         self.sensor.release_edges(t_ns)
         arm = self.arm
-        q = arm.q_rad
-        tau = arm.tau_applied_nm
+        q0, q1 = arm.q_list()
+        tau0, tau1 = arm.tau_list()
         d1, d2 = self.drives
-        for i, d in enumerate(self.drives):
-            d.note_life_sign(wall)
-            d.sample(float(q[i]), float(tau[i]))
-            d.transmit()
+        d1.note_life_sign(wall)
+        d1.sample(q0, tau0)
+        d1.transmit()
+        d2.note_life_sign(wall)
+        d2.sample(q1, tau1)
+        d2.transmit()
         demand = (d1.latch_demand(), d2.latch_demand())
         self.sensor.begin_period(t_ns)
         arm.step(demand, self._period_s, self.sensor.observe)
         self.time_ns = t_ns + self.period_ns
-        q = arm.q_rad
-        dq = arm.dq_rad_s
-        for i, d in enumerate(self.drives):
-            d.check_motion(float(q[i]), float(dq[i]))
+        q0, q1 = arm.q_list()
+        dq0, dq1 = arm.dq_list()
+        d1.check_motion(q0, dq0)
+        d2.check_motion(q1, dq1)
         self._last_sync_wall_ns = wall
         self._beat_on_bus_clock()
 
@@ -362,7 +377,11 @@ class Simulator:
         for node in self.nodes:
             p = node.heartbeat_ms * 1_000_000
             if p > 0:
-                node.poll_heartbeat(t - (t - anchor) % p, 0)
+                bus_ns = t - (t - anchor) % p
+                # poll_heartbeat's bus-clock test first (its wall-clock one, at wall 0, can
+                # be due only if the last wall-clock heartbeat was p ago of time 0)
+                if bus_ns - node._last_hb_bus_ns >= p or -node._last_hb_wall_ns >= p:
+                    node.poll_heartbeat(bus_ns, 0)
 
     def tick(self) -> None:
         """Wall-clock housekeeping: heartbeats and drive cycles while no SYNC flows (while
