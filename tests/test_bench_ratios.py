@@ -46,5 +46,5 @@ def test_the_table_shows_the_ratio_column() -> None:
 
 
 def test_the_floor_is_one_rk4_step_of_the_arm() -> None:
-    floor = physics_floor_us(n=50, repeats=3)
+    floor = physics_floor_us()
     assert 0.0 < floor < 1e5  # a time was measured (its size is the benchmark's business)

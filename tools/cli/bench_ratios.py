@@ -9,14 +9,13 @@ recording for a recording's cost, python-can for start-up), to that one.
 
 from __future__ import annotations
 
-import statistics
-import time
+import importlib
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from drivers.config import SeekerConfig
-from drivers.robot import load_robot
-from sim.arm import ArmSim
+from tools.cli.args.bench import ROOT
 
 
 def period_us() -> float:
@@ -42,23 +41,14 @@ class Row:
 # --------------------------------------------------------------------------- references
 
 
-def physics_floor_us(n: int = 2000, repeats: int = 5) -> float:
-    """The physics floor [µs]: one RK4 step of four Pinocchio ABA calls, timed as
-    ``sim.arm.ArmSim`` takes one substep of the default period (median of ``repeats``
-    batches of ``n``). (Issue 27 also has benchmarks/floor.py write it; one definition.)"""
-    cfg = SeekerConfig()
-    lag = (cfg.drives[0].current_loop_tau_s, cfg.drives[1].current_loop_tau_s)
-    arm = ArmSim(load_robot(cfg), substeps=1, current_lag_s=lag)
-    h_s = cfg.control.period_ns * 1e-9 / cfg.sim_control.physics_substeps
-    tau = (0.5, -0.2)
-    times = []
-    for _ in range(repeats):
-        arm.reset((0.3, 1.0), (1.0, -1.0))
-        t0 = time.perf_counter_ns()
-        for _ in range(n):
-            arm.step(tau, h_s)
-        times.append((time.perf_counter_ns() - t0) / n / 1e3)
-    return statistics.median(times)
+def physics_floor_us() -> float:
+    """The physics floor [µs]: one RK4 step of four Pinocchio ABA calls, as
+    ``sim.arm.ArmSim`` takes one substep: benchmarks/floor.py's ``physics_floor_us`` (the one
+    definition, shared with the cycle benchmarks)."""
+    bench_dir = str(ROOT / "benchmarks")
+    if bench_dir not in sys.path:
+        sys.path.insert(0, bench_dir)
+    return float(importlib.import_module("floor").physics_floor_us())
 
 
 #: a figure's unit -> its value in µs per item (the time the figure stands for)
