@@ -77,6 +77,10 @@ EDS_PATH = str(eds_path("simctl"))
 _ABORT_DEVICE_STATE = 0x08000022
 #: SDO request retries of the client (a frame-drop fault may swallow requests or answers)
 SDO_RETRIES = 8
+#: how long the client waits for an answer before it retries [s]: canopen's 0.3 s is less
+#: than a simulator on a loaded host may take, and a retry sent while the late answer is on
+#: its way breaks a segmented transfer ("Unexpected response 0x41")
+SDO_RESPONSE_TIMEOUT_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -362,6 +366,7 @@ class SimControlClient:
         self.node = canopen.RemoteNode(node_id, EDS_PATH)
         # fault injection talks over a lossy bus: retry a lost SDO request a few times
         self.node.sdo.MAX_RETRIES = SDO_RETRIES
+        self.node.sdo.RESPONSE_TIMEOUT = SDO_RESPONSE_TIMEOUT_S
         self.network.add_node(self.node)
 
     def close(self) -> None:

@@ -503,12 +503,22 @@ def test_dump_shows_simulation_control_real32_writes_as_numbers() -> None:
         # the coin at s = 0.3 m of the line from x = -0.5 m: placed at x = -0.2 m (0x2001:01)
         line = next(ln for ln in dump.stdout if "0x2001:01 =" in ln and "write" in ln)
     finally:
-        if dump is not None:
-            dump.send_signal(signal.SIGINT)
-            dump.communicate(timeout=30)
-        sim.send_signal(signal.SIGINT)
-        sim.communicate(timeout=30)
+        late = [p.args for p in (dump, sim) if p is not None and not _interrupted(p)]
+    assert not late, f"did not stop within 30 s of Ctrl-C (killed): {late}"
     assert line.rstrip().endswith("(-0.2)"), line
+
+
+def _interrupted(proc: subprocess.Popen[str]) -> bool:
+    """Ctrl-C ``proc``; False when it did not stop within 30 s, and then it is killed (a
+    failing test leaves nothing running)."""
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.communicate(timeout=30)
+        return True
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        return False
 
 
 # --------------------------------------------------------------------------- item 8
