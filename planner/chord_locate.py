@@ -172,10 +172,7 @@ class ChordLocator:
         self.settings = settings if settings is not None else LocateSettings()
         n = max(2, math.ceil(path.length_m / step_m) + 1)
         self._s = np.linspace(0.0, path.length_m, n)
-        self._pts = np.empty((n, 2))
-        t, k = np.empty(2), np.empty(2)
-        for i, si in enumerate(self._s):
-            path.eval(float(si), self._pts[i], t, k)
+        self._pts = path.points_m(n)
 
     def _inside(self, c: Point) -> bool:
         tol = self.settings.support_tolerance_m

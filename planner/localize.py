@@ -167,7 +167,7 @@ class DetectionGeometry:
         self.sensing_radius_m = float(sensing_radius_m)
         n = max(2, math.ceil(path.length_m / step_m) + 1)
         self.s_m = np.linspace(0.0, path.length_m, n)
-        self.p_m = np.array([path.position_m(float(si)) for si in self.s_m])
+        self.p_m = path.points_m(n)
         # the samples in blocks of _BLOCK (the last one padded with samples at infinity, never
         # within reach) and each block's bounding box: a target can be first seen only in a
         # block whose box, grown by the radius, holds it

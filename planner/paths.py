@@ -43,12 +43,9 @@ class Path(ABC):
 
     def points_m(self, n: int = 200) -> FloatArray:
         """(n, 2) positions [m] at n arc lengths evenly spread over the path (for plots, logs)."""
-        out = np.empty((n, 2))
-        t = np.empty(2)
-        k = np.empty(2)
-        for i, s in enumerate(np.linspace(0.0, self.length_m, n)):
-            self.eval(float(s), out[i], t, k)
-        return out
+        return np.array(
+            [self.position_m(s) for s in np.linspace(0.0, self.length_m, n).tolist()]
+        ).reshape(n, 2)
 
     def position_m(self, s_m: float) -> Point:
         p, t, k = np.empty(2), np.empty(2), np.empty(2)

@@ -108,13 +108,20 @@ stop.set()
 """
 
 
-def test_a_granted_priority_covers_every_python_thread_and_is_reported() -> None:
+def _granted_child(script: str) -> list[str]:
+    """The stdout lines of ``script`` in a Python of its own; a skip where the machine does
+    not grant SCHED_FIFO (the script prints REFUSED)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     out = subprocess.run(
-        [sys.executable, "-c", _GRANTED], capture_output=True, text=True, env=env, check=True
+        [sys.executable, "-c", script], capture_output=True, text=True, env=env, check=True
     ).stdout.splitlines()
     if out[0] == "REFUSED":
         pytest.skip("this machine does not grant SCHED_FIFO (no CAP_SYS_NICE / rtprio limit)")
+    return out
+
+
+def test_a_granted_priority_covers_every_python_thread_and_is_reported() -> None:
+    out = _granted_child(_GRANTED)
     assert out[0] == "SCHED_FIFO 20 (main+dispatch), GIL switch 0.2 ms, heap frozen"
     assert out[1] == "True True"
     assert float(out[2]) == pytest.approx(rt.SWITCH_INTERVAL_S)  # µs-rounded by CPython
@@ -168,12 +175,7 @@ stop.set()
 
 
 def test_the_controllers_other_threads_run_one_below_the_loop_and_are_restored() -> None:
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    out = subprocess.run(
-        [sys.executable, "-c", _LOOP], capture_output=True, text=True, env=env, check=True
-    ).stdout.splitlines()
-    if out[0] == "REFUSED":
-        pytest.skip("this machine does not grant SCHED_FIFO (no CAP_SYS_NICE / rtprio limit)")
+    out = _granted_child(_LOOP)
     assert out[0] == "True True"
     assert "'SCHED_FIFO 30', 'SCHED_FIFO 29 (1 other threads)'" in out[1]
     assert out[2] == "True"
