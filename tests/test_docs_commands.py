@@ -332,8 +332,23 @@ def _wait_ready(proc: subprocess.Popen[str], cmd: str) -> None:
             client.wait_for_workers(1, timeout=60)
 
 
+# Dask's scheduler reports a worker that closed its connection in the middle of a batched
+# send at INFO level, with the exception attached (distributed/batched.py:
+# `logger.info("Batched Comm Closed %r", self.comm, exc_info=True)`): a normal shutdown
+# when the worker is stopped first, not an error. That one record, ending in that one
+# exception, is the only traceback a server may print.
+_DASK_CLOSED_COMM = re.compile(
+    r"^[^\n]* - distributed\.batched - INFO - Batched Comm Closed [^\n]*\n"
+    r"Traceback \(most recent call last\):\n"
+    r"(?:[ \t][^\n]*\n)*"
+    r"distributed\.comm\.core\.CommClosedError\n",
+    re.MULTILINE,
+)
+
+
 def _no_traceback(err: str, cmd: str) -> None:
-    assert "Traceback" not in err, f"`{cmd}` printed a traceback:\n{err[-3000:]}"
+    rest = _DASK_CLOSED_COMM.sub("", err)
+    assert "Traceback" not in rest, f"`{cmd}` printed a traceback:\n{rest[-3000:]}"
 
 
 def _run_make(doc: DocCommand) -> None:
@@ -442,3 +457,32 @@ def test_the_documents_do_show_commands() -> None:
     assert any(c.startswith("seeker probe") for c in cmds)
     assert any(c.background for c in COMMANDS), "a sim-then-client pair is in the docs"
     assert len(COMMANDS) >= 15
+
+
+_SCHEDULER_LOG = """\
+2026-12-18 17:58:41,029 - distributed.scheduler - INFO - Lost all workers
+2026-12-18 17:58:41,029 - distributed.batched - INFO - Batched Comm Closed <TCP (closed) \
+Scheduler connection to worker local=tcp://127.0.0.1:8786 remote=tcp://127.0.0.1:46714>
+Traceback (most recent call last):
+  File "/x/distributed/batched.py", line 115, in _background_send
+    nbytes = yield coro
+             ^^^^^^^^^^
+  File "/x/distributed/comm/tcp.py", line 263, in write
+    raise CommClosedError()
+distributed.comm.core.CommClosedError
+2026-12-18 17:58:41,772 - distributed._signals - INFO - Received signal SIGINT (2)
+"""
+
+
+def test_a_server_traceback_fails_except_dasks_closed_comm_report() -> None:
+    """The one INFO record dask prints with a traceback when a worker stops first (seen in
+    CI) passes; any other traceback, before or after it, still fails the command."""
+    _no_traceback(_SCHEDULER_LOG, "dask scheduler")
+    real = 'Traceback (most recent call last):\n  File "x", line 1\nValueError: bad\n'
+    for err in (
+        _SCHEDULER_LOG + real,
+        real + _SCHEDULER_LOG,
+        _SCHEDULER_LOG.replace("CommClosedError\n", "KeyError\n"),
+    ):
+        with pytest.raises(AssertionError, match="printed a traceback"):
+            _no_traceback(err, "dask scheduler")
