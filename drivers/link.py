@@ -22,6 +22,7 @@ import logging
 import select
 import socket
 import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -48,6 +49,25 @@ def link_failure(bus: object) -> str | None:
     None while its link is healthy (or the bus is not a socketcand link)."""
     failure = getattr(bus, "link_failure", None)
     return failure if isinstance(failure, str) else None
+
+
+#: how often :func:`listen_alive` looks at the link [s]
+_LISTEN_SLICE_S = 0.05
+
+
+def listen_alive(bus: object, window_s: float) -> None:
+    """Let ``window_s`` pass while another thread (a notifier) reads ``bus``, and raise
+    :class:`LinkLost` as soon as its link fails meanwhile: a listening window never outlasts
+    the server it listens to (``seeker probe --listen 20`` on a simulator that dies)."""
+    end = time.monotonic() + window_s
+    while True:
+        failure = link_failure(bus)
+        if failure is not None:
+            raise LinkLost(failure)
+        left = end - time.monotonic()
+        if left <= 0:
+            return
+        time.sleep(min(left, _LISTEN_SLICE_S))
 
 
 def check_link(bus: object) -> str | None:

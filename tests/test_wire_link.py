@@ -18,7 +18,7 @@ import can
 import pytest
 
 from drivers.bus import open_bus, socketcand_spec
-from drivers.link import LinkLost, link_failure, route_python_can_logs
+from drivers.link import LinkLost, link_failure, listen_alive, route_python_can_logs
 from sim.bus_server import BusServer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -234,7 +234,9 @@ def _established_to(port: int) -> bool:
 def test_probe_exits_with_one_line_when_the_simulator_dies() -> None:
     sim, port = _start_sim()
     probe = subprocess.Popen(
-        [*SEEKER, "probe", "--port", str(port), "--listen", "20"],
+        # a listening window longer than the wait below: the probe must end it when its
+        # link fails, not when the window is over
+        [*SEEKER, "probe", "--port", str(port), "--listen", "60"],
         cwd=ROOT,
         env=ENV,
         stdout=subprocess.PIPE,
@@ -252,7 +254,7 @@ def test_probe_exits_with_one_line_when_the_simulator_dies() -> None:
         time.sleep(1.0)  # not an assertion: the handshake and the listening start
         sim.kill()
         sim.communicate(timeout=20)
-        out, err = probe.communicate(timeout=60)
+        out, err = probe.communicate(timeout=45)
     finally:
         for p in (probe, sim):
             if p.poll() is None:
@@ -302,3 +304,27 @@ def test_sim_on_a_bus_that_dies_exits() -> None:
     assert sim.returncode == 1, err
     assert f"seeker sim: connection to the socketcand server 127.0.0.1:{port} " in err
     assert "Traceback" not in err
+
+
+def test_a_listening_window_ends_when_its_link_fails() -> None:
+    """listen_alive: the whole window on a healthy link, LinkLost with the link's text once
+    another thread records the failure (what a notifier does when the server goes away)."""
+    import threading
+
+    class Link:
+        link_failure: str | None = None
+
+    link = Link()
+    listen_alive(link, 0.01)  # healthy: returns after the window
+    failed = threading.Event()
+
+    def fail() -> None:
+        failed.wait(60)
+        link.link_failure = "connection to the socketcand server 127.0.0.1:1 closed"
+
+    t = threading.Thread(target=fail)
+    t.start()
+    failed.set()
+    with pytest.raises(LinkLost, match=r"127\.0\.0\.1:1 closed"):
+        listen_alive(link, 600.0)  # a window the test could never wait out
+    t.join()

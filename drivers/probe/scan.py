@@ -15,6 +15,7 @@ from drivers.cia301 import Device
 from drivers.cia402 import Obj
 from drivers.config import SeekerConfig
 from drivers.errors import BusError
+from drivers.link import listen_alive
 from drivers.nmt import HEARTBEAT_BASE, NmtCommand, NmtState
 from drivers.probe.checker import SdoFailure, read
 from drivers.probe.expected import expected_nodes
@@ -85,7 +86,7 @@ def scan(bus: can.BusABC, network: canopen.Network, window_s: float) -> Discover
     try:
         for node_id in range(1, 128):
             send(bus, SDO_RX_BASE + node_id, _SCAN_REQUEST)
-        time.sleep(window_s)
+        listen_alive(bus, window_s)
     finally:
         for node_id in range(1, 128):
             network.unsubscribe(HEARTBEAT_BASE + node_id, disc.on_heartbeat)

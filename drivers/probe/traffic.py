@@ -11,12 +11,11 @@ which the probe sent nothing, and :func:`foreign_findings` turns them into findi
 
 from __future__ import annotations
 
-import time
-
 from drivers.budget import BusBudget
 from drivers.config import SeekerConfig
 from drivers.foreign import GuardedBus, watched_cob_ids
 from drivers.frames import FunctionCode
+from drivers.link import listen_alive
 from drivers.nmt import NMT_COB_ID
 from drivers.probe.report import Finding, FindingKind
 
@@ -33,7 +32,7 @@ def master_cob_ids(cfg: SeekerConfig) -> dict[int, str]:
 def listen_for_producers(bus: GuardedBus, window_s: float = LISTEN_FIRST_S) -> dict[int, int]:
     """Foreign frames on each watched COB-ID after ``window_s`` in which nothing was sent
     (a canopen notifier reads ``bus`` meanwhile)."""
-    time.sleep(window_s)
+    listen_alive(bus, window_s)
     return dict.fromkeys(sorted(bus.guard.watched), 0) | bus.guard.foreign_counts()
 
 
