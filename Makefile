@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test soak lint typecheck bench clean venv
+.PHONY: demo test soak lint typecheck bench clean venv bytecode
 
 $(STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -14,7 +14,14 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
-demo: $(STAMP)
+# the project's bytecode, written even where PYTHONDONTWRITEBYTECODE is set (as on the CI
+# machines): without it every `seeker` process the suite starts compiles ~120 modules again,
+# 0.2 s of CPU each time; an edited file is recompiled here, or read from source as usual
+SOURCES := drivers control planner sim tools tests benchmarks examples
+bytecode: $(STAMP)
+	@$(BIN)/python -m compileall -q $(SOURCES) > /dev/null
+
+demo: $(STAMP) bytecode
 	$(BIN)/python examples/demo.py
 
 # two workers (the machine's two cores), each test file on one worker (--dist loadfile): a
@@ -22,10 +29,10 @@ demo: $(STAMP)
 TEST_WORKERS ?= 2
 SOAK_RUNS ?= 3
 
-test: $(STAMP)
+test: $(STAMP) bytecode
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
-soak: $(STAMP)
+soak: $(STAMP) bytecode
 	tests/soak.sh $(SOAK_RUNS)
 
 lint: $(STAMP)

@@ -272,6 +272,47 @@ def test_unreachable_dask_scheduler_is_a_clear_error(tmp_path: Path) -> None:
         )
 
 
+def test_a_scheduler_port_that_starts_listening_within_the_grace_is_reached(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A refused port is tried again for DASK_REFUSED_GRACE_S (a scheduler started just
+    before the campaign); one that never listens gives its ConnectionRefusedError."""
+    import socket
+    import threading
+
+    from tools.campaign.executors import _refused
+
+    probe = socket.socket()
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()  # a port nobody listens on, until the thread below does
+    tried = threading.Event()
+    server = socket.socket()
+
+    def listen_later() -> None:
+        tried.wait(30)  # after the first refused attempt
+        server.bind(("127.0.0.1", port))
+        server.listen()
+
+    t = threading.Thread(target=listen_later)
+    t.start()
+    real = socket.create_connection
+
+    def connect(addr: Any, timeout: float) -> socket.socket:
+        try:
+            return real(addr, timeout=timeout)
+        finally:
+            tried.set()
+
+    monkeypatch.setattr(socket, "create_connection", connect)
+    try:
+        assert _refused(f"tcp://127.0.0.1:{port}", grace_s=60.0) is None
+    finally:
+        t.join()
+        server.close()
+    assert isinstance(_refused(f"tcp://127.0.0.1:{port}", grace_s=0.0), ConnectionRefusedError)
+
+
 def test_cli_bad_input_exits_2_with_a_message(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

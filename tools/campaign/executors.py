@@ -37,7 +37,9 @@ import ctypes
 import ctypes.util
 import os
 import signal
+import socket
 import threading
+import time
 import uuid
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -260,15 +262,47 @@ def _requeue(
 # --------------------------------------------------------------------------- dask
 
 
+#: how long a refused connection to the scheduler's port is tried again [s] (a scheduler
+#: started just before the campaign may not listen yet); a port that does not answer at all
+#: is left to the client's own timeout
+DASK_REFUSED_GRACE_S = 2.0
+
+
+def _refused(address: str, grace_s: float = DASK_REFUSED_GRACE_S) -> OSError | None:
+    """The ConnectionRefusedError of ``address`` (tcp://HOST:PORT) when its host refused every
+    connection for ``grace_s``: nothing listens there. None once one connects, or when the
+    host does not answer (the client decides then)."""
+    host, _, port = address.removeprefix("tcp://").rpartition(":")
+    end = time.monotonic() + grace_s
+    while True:
+        try:
+            socket.create_connection((host.strip("[]"), int(port)), timeout=1.0).close()
+            return None
+        except ConnectionRefusedError as exc:
+            if time.monotonic() >= end:
+                return exc
+            time.sleep(0.1)
+        except (OSError, ValueError):
+            return None
+
+
 def dask_client(address: str) -> Any:
     """A ``distributed.Client`` of the Dask scheduler at ``address`` (tcp://HOST:PORT);
-    CampaignError with the fix when the package is missing or nobody answers."""
+    CampaignError with the fix when the package is missing or nobody answers (at once when
+    the port refuses connections: nothing listens there)."""
     try:
         from distributed import Client
     except ImportError:
         raise CampaignError(
             "the dask executor needs the 'distributed' package: pip install 'seeker[dask]'"
         ) from None
+    refused = _refused(address)
+    if refused is not None:
+        raise CampaignError(
+            f"cannot reach the Dask scheduler at {address} (nothing listens there: "
+            f"{refused.strerror or refused}); "
+            "start one with `dask scheduler` or use --executor local"
+        )
     try:
         return Client(address, timeout=10)
     except OSError as exc:
