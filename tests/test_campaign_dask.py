@@ -103,6 +103,17 @@ class Cluster:
                     out.append(pid)
         return out
 
+    def busy_worker_pid(self) -> int | None:
+        """The pid of a worker process that runs a trial now (the scheduler's ``processing``),
+        None while none does. Killing a worker that is between two trials proves nothing:
+        Dask gives its next trials to the other one and nothing is retried."""
+        from distributed import Client
+
+        with Client(f"tcp://{self.address}", timeout=30) as client:
+            pids = client.run(os.getpid)
+            busy = [addr for addr, keys in client.processing().items() if keys]
+        return pids[busy[0]] if busy and busy[0] in pids else None
+
     def stop(self) -> None:
         if self.worker is not None:
             _stop(self.worker)
@@ -179,9 +190,13 @@ def test_a_worker_killed_mid_campaign_never_hangs_it(cluster: Cluster, tmp_path:
         while not list(out.glob("*/*.json")):  # a trial finished: the workers are busy
             assert time.monotonic() < end and proc.poll() is None, "no trial finished"
             time.sleep(0.1)
-        victims = cluster.worker_processes()
-        assert len(victims) == 2
-        os.kill(victims[0], signal.SIGKILL)
+        assert len(cluster.worker_processes()) == 2
+        victim = None
+        while victim is None:  # a worker in the middle of a trial
+            assert time.monotonic() < end and proc.poll() is None, "no worker is busy"
+            victim = cluster.busy_worker_pid()
+        assert victim in cluster.worker_processes()
+        os.kill(victim, signal.SIGKILL)
         stdout, stderr = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
