@@ -254,7 +254,10 @@ class ControlLoop:
         the drives, so that its slow set-up (a full collection, locking every page) never
         leaves enabled drives without SYNC for their communication timeout."""
         c = self.cfg.control
-        with RealtimeContext(c.rt_priority, c.lock_memory, c.cpu) as self._rt:
+        # a lockstep loop has no deadline for locked pages to protect: mlockall would only
+        # cost its set-up (every page of the process made resident, ~80 ms per trial)
+        lock = c.lock_memory and self.pacing is Pacing.REALTIME
+        with RealtimeContext(c.rt_priority, lock, c.cpu) as self._rt:
             try:
                 yield self._rt
             finally:

@@ -478,7 +478,9 @@ class ControlConfig:
         200_000, "realtime: sleep until this long before the deadline, then spin [ns]", ge=0
     )
     rt_priority: Int = F(0, "SCHED_FIFO priority of the loop (0 = none)", ge=0, le=99)
-    lock_memory: Bool = F(True, "mlockall when the OS permits it")
+    lock_memory: Bool = F(
+        True, "mlockall when the OS permits it (realtime pacing: lockstep has no deadline)"
+    )
     cpu: Int = F(-1, "CPU to pin the loop to (-1 = any)", ge=-1, le=4095)
     envelope_fraction: Float = F(
         0.8, "the path's feedforward may use this fraction of each torque limit", gt=0, le=1
