@@ -104,6 +104,7 @@ class ScriptedDrives(can.BusABC):
         if self.rx:
             return self.rx.popleft(), False
         if timeout:
+            # not an assertion: the scripted bus yields the CPU as a real recv would
             time.sleep(min(timeout, 0.0002))
         return None, False
 

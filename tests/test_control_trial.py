@@ -136,7 +136,11 @@ def _with_log(spec: BusSpec, fn: object) -> tuple[TrialResult, BusLog]:
     notifier = can.Notifier(bus, [log], 0.05)
     try:
         r = fn()  # type: ignore[operator]
-        time.sleep(0.2)
+        # the trial's last frames (disable, NMT pre-operational) on their way to this reader:
+        # until they are in, or a generous deadline (the callers' _disabled(log) then fails)
+        deadline = time.monotonic() + 30.0
+        while not _disabled(log) and time.monotonic() < deadline:
+            time.sleep(0.02)
     finally:
         notifier.stop()
         bus.shutdown()

@@ -365,6 +365,7 @@ def _run_server_alone(doc: DocCommand, cwd: Path) -> None:
     proc = _start(doc.command, cwd)
     if _subcommand(doc.command) in ("sim", "bus"):
         _wait_ready(proc, doc.command)
+    # not an assertion: the server must still run after it (a slow host only helps)
     time.sleep(2.0)
     assert proc.poll() is None, f"`{doc.command}` stopped by itself: {proc.communicate()[1]}"
     code, _, err = _stop(proc)
@@ -394,6 +395,7 @@ def _run_foreground(doc: DocCommand, cwd: Path) -> tuple[int, str, str]:
         # e.g. `seeker sim ... & seeker dump ...`: the reader runs until Ctrl-C
         server = _start(doc.command, cwd)
         first = _dump_listening(server) if _subcommand(doc.command) == "dump" else ""
+        # not an assertion: the reader must still run after it (a slow host only helps)
         time.sleep(3.0)
         assert server.poll() is None, (
             f"`{doc.command}` stopped by itself: {server.communicate()[1]}"

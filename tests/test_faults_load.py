@@ -222,7 +222,7 @@ def loaded(
     traffic = Traffic()
     rx = threading.Thread(target=_reader, args=(list(clients.values()), stop_rx), daemon=True)
     rx.start()
-    time.sleep(0.1)  # past the rawmode handshake grace
+    time.sleep(0.1)  # not an assertion: past the rawmode handshake grace
     workers = [
         threading.Thread(target=_control, args=(clients, stop, traffic), daemon=True),
         threading.Thread(target=_flood, args=(flood, stop, traffic), daemon=True),

@@ -629,6 +629,7 @@ def test_fault_matrix(
         result = run_scenario(shared_sim, injector, sc, out)
         if not result.stop_reason.completed:
             # a drive the controller left enabled trips its communication-loss reaction
+            # not an assertion: a late trip is missed below (a slow host only hides a defect)
             time.sleep(max(d.comm_timeout_ms for d in CFG.drives) / 1e3 + 0.2)
     if "0x8130" not in result.stop_message:
         comm_loss = [hex(cob) for cob, data in log.emcy if data[:2] == b"\x30\x81"]

@@ -45,7 +45,7 @@ def test_a_viewer_that_stops_reading_never_blocks_the_publisher() -> None:
     with LiveServer("127.0.0.1:0") as server:
         with connect(f"ws://{server.address}", subprotocols=["foxglove.sdk.v1"]) as ws:  # type: ignore[list-item]
             assert _subscribe_all(ws) == len(fx.TOPICS)
-            time.sleep(0.3)  # subscribed; from now on the viewer reads nothing
+            time.sleep(0.3)  # not an assertion: subscribed; from now on the viewer reads nothing
             n = 100_000  # 200 MB: far beyond any socket buffer and the SDK's backlog
             done = threading.Event()
 

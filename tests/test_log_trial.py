@@ -182,6 +182,7 @@ def test_sigkill_mid_trial_leaves_a_recoverable_file(tmp_path: Path) -> None:
     try:
         _wait_for_cycles(path, proc, 60_000)
         t_seen = time.monotonic()
+        # not an assertion: the realtime trial runs on, then is killed
         time.sleep(1.2)
         if proc.poll() is not None:
             err = proc.stderr.read() if proc.stderr else ""

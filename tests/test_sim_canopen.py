@@ -124,9 +124,11 @@ def test_sim_control_client_places_the_coin_and_resets_the_arm(embedded: Embedde
             simctl.inject(drop_rate_permille=300)  # the bus model drops 30 % of the frames
             for _ in range(40):
                 bus.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))
-            time.sleep(0.1)
+            deadline = time.monotonic() + 30.0  # until the bus model has dropped some
+            while embedded.server.stats().dropped_total <= dropped:
+                assert time.monotonic() < deadline, "no frame dropped at 30 %"
+                time.sleep(0.01)
             simctl.inject(drop_rate_permille=0)
-            assert embedded.server.stats().dropped_total > dropped
             with pytest.raises(Exception, match="0x2003"):
                 simctl.inject(drop_rate_permille=1001)
             with pytest.raises(Exception, match="0x2003"):

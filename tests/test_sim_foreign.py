@@ -50,6 +50,7 @@ def test_a_foreign_sync_producer_reaches_the_bus_and_the_nodes() -> None:
             n,
         )
         n = len(_sent(m, 0x080))
+        # not an assertion: a frame sent meanwhile would fail below (slow host: fewer)
         time.sleep(0.05)
         assert len(_sent(m, 0x080)) == n  # stopped
     finally:

@@ -266,3 +266,59 @@ def test_imports_inside_functions_are_only_the_heavy_optional_ones() -> None:
         if module.split(".")[0] not in LAZY_IMPORTS
     ]
     assert not wrong, "import these at the top of the module:\n" + "\n".join(wrong)
+
+
+# --------------------------------------------------------------------------- sleeps (issue 23)
+
+#: what a sleep outside a polling loop must say of itself, on its line or the line above
+NOT_AN_ASSERTION = "not an assertion"
+
+
+def _lone_sleeps(source: str) -> list[int]:
+    """Lines of ``time.sleep(...)`` calls that are not inside a loop of their function: a
+    wait whose length the next assertion may depend on, unless it says otherwise."""
+    tree = ast.parse(source)
+    parent: dict[ast.AST, ast.AST] = {}
+    for node in ast.walk(tree):
+        for child in ast.iter_child_nodes(node):
+            parent[child] = node
+    found = []
+    for node in ast.walk(tree):
+        func = node.func if isinstance(node, ast.Call) else None
+        if not (
+            isinstance(func, ast.Attribute)
+            and func.attr == "sleep"
+            and isinstance(func.value, ast.Name)
+            and func.value.id == "time"
+        ):
+            continue
+        up: ast.AST = node
+        while up in parent and not isinstance(up, (ast.While, ast.For, ast.FunctionDef)):
+            up = parent[up]
+        if not isinstance(up, (ast.While, ast.For)):
+            found.append(node.lineno)
+    return found
+
+
+def test_the_lone_sleep_finder_sees_a_wait_before_an_assert() -> None:
+    src = (
+        "import time\n"
+        "def f():\n    time.sleep(1)\n    assert g()\n"
+        "def h():\n    while not g():\n        time.sleep(0.1)\n"
+    )
+    assert _lone_sleeps(src) == [3]
+
+
+def test_every_sleep_in_the_tests_polls_or_says_why_it_is_not_an_assertion() -> None:
+    """No test waits a fixed time and then asserts what must have happened meanwhile (a
+    loaded host misses that window): a sleep is the pause of a loop that polls for an event
+    with a deadline, or it says on its line (or the one above) why it is not an assertion
+    (a grace before a negative check, a pause before Ctrl-C...)."""
+    unexplained = []
+    for path in sorted((ROOT / "tests").glob("*.py")):
+        lines = path.read_text(encoding="utf-8").splitlines()
+        for n in _lone_sleeps("\n".join(lines)):
+            near = lines[n - 1] + (lines[n - 2] if n >= 2 else "")
+            if NOT_AN_ASSERTION not in near:
+                unexplained.append(f"{path.relative_to(ROOT)}:{n}: {lines[n - 1].strip()}")
+    assert not unexplained, "sleeps that may be timed assertions:\n" + "\n".join(unexplained)

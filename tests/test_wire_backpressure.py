@@ -67,6 +67,7 @@ def _sender(port: int, n: int, go: Any, results: Any) -> None:
     for i in range(n):  # flat out: python-can's send() is a blocking sendall
         bus.send(can.Message(arbitration_id=0x181, is_extended_id=False, data=_SEQ.pack(i, 0)))
     results.put(("sent", time.monotonic() - t0))
+    # not an assertion: the last frames leave before the socket closes
     time.sleep(0.5)
     bus.shutdown()
 
@@ -97,7 +98,7 @@ def test_stock_clients_flat_out_through_the_default_bus_lose_nothing() -> None:
         for p in procs:
             p.start()
         assert ready.wait(60)
-        time.sleep(0.2)  # past the handshake grace
+        time.sleep(0.2)  # not an assertion: past the handshake grace
         go.set()
         seqs, first, last = results.get(timeout=400)
         sent_q.get(timeout=60)

@@ -202,7 +202,7 @@ def test_can_logger_records_seeker_sim_with_todays_date(
             not out.exists() or "Rx" not in out.read_text(errors="replace")
         ):
             time.sleep(0.2)
-        time.sleep(1.5)  # a few heartbeats more
+        time.sleep(1.5)  # not an assertion: a few heartbeats more
         logger.send_signal(signal.SIGINT)
         logger.communicate(timeout=20)
     finally:

@@ -359,6 +359,7 @@ def test_the_unlimited_bus_carries_a_flood_untouched() -> None:
         rx = RawPeer(srv.port, "rx")
         tx = RawPeer(srv.port, "tx", raw=False)
         try:
+            # not an assertion: past the rawmode handshake grace
             time.sleep(0.1)
             n = 3000  # ~0.4 s of a 1 Mbit/s bus, sent in one go
             tx.send(b"".join(send_element(FLOOD_ID, _U32.pack(i) + bytes(4)) for i in range(n)))
@@ -383,6 +384,7 @@ def test_the_same_burst_on_the_arbitrated_bus_arrives_whole_at_the_bitrate() -> 
         rx = RawPeer(srv.port, "rx")
         tx = RawPeer(srv.port, "tx", raw=False)
         try:
+            # not an assertion: past the rawmode handshake grace
             time.sleep(0.1)
             t0 = time.monotonic()
             tx.send(b"".join(send_element(FLOOD_ID, _U32.pack(i) + bytes(4)) for i in range(n)))

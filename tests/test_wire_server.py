@@ -592,7 +592,7 @@ def test_a_silence_burst_begins_with_the_next_frame() -> None:
         a, b = _socketcand(srv.port), _socketcand(srv.port)
         try:
             srv.set_faults(silence_ms=100)
-            time.sleep(0.3)  # longer than the burst, nothing sent
+            time.sleep(0.3)  # not an assertion: longer than the burst, nothing sent
             a.send(can.Message(arbitration_id=0x40, is_extended_id=False, data=b""))
             a.send(can.Message(arbitration_id=0x41, is_extended_id=False, data=b""))
             lost_after = _until_one_passes(a, b, 0x42)  # neither 0x40 nor 0x41 arrives

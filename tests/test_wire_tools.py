@@ -144,9 +144,13 @@ def test_seeker_bus_serves_reports_and_stops_on_ctrl_c() -> None:
         assert [m.arbitration_id for m in got if m is not None] == [0x100 + i for i in range(10)]
         a.shutdown()
         b.shutdown()
-        time.sleep(0.5)
+        stats, deadline = "", time.monotonic() + 60  # a periodic statistics line, then Ctrl-C
+        while "frames/s" not in stats:
+            assert time.monotonic() < deadline and proc.poll() is None, "no statistics line"
+            stats = proc.stdout.readline()
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=10)
+        out = stats + out
     finally:
         if proc.poll() is None:
             proc.kill()
