@@ -10,12 +10,12 @@ raster campaign's summary and ``seeker report`` say.
 
 from __future__ import annotations
 
-import threading
 from dataclasses import replace
 
 import numpy as np
 
 from control.coins import random_coins_m
+from control.plan_store import PlanStore
 from control.plans import AreaPlan, plan_area
 from drivers.config import SeekerConfig
 from drivers.errors import TrialError
@@ -56,22 +56,18 @@ def naive_profile(ap: AreaPlan, accel_mps2: float, offset_m: float) -> Profile:
 def area_path_plan(cfg: SeekerConfig, ap: AreaPlan | None = None) -> PathPlan:
     """The area plan of the configuration (``ap``: already planned for it) as a PathPlan: its
     profile and the naive one, each with :func:`expected_time_s` (the localisation
-    included). Computed once per configuration in a process (a PathPlan is read-only; its
-    expected times predict hundreds of trials)."""
-    key = repr(cfg)
-    with _PATH_PLANS_LOCK:
-        pp = _PATH_PLANS.get(key)
-        if pp is None:
-            pp = _area_path_plan(cfg, plan_area(cfg) if ap is None else ap)
-            if len(_PATH_PLANS) > 8:
-                _PATH_PLANS.clear()
-            _PATH_PLANS[key] = pp
-    return pp
+    included). Computed once per configuration (a PathPlan is read-only; its expected times
+    predict hundreds of trials), and kept on disk for the next process
+    (control.plan_store)."""
+    if ap is not None:
+        return _PATH_PLANS.get(cfg, lambda c: _area_path_plan(c, ap))
+    return _PATH_PLANS.get(cfg)
 
 
-#: area path plans by configuration (its repr), in this process
-_PATH_PLANS: dict[str, PathPlan] = {}
-_PATH_PLANS_LOCK = threading.Lock()
+#: area path plans by configuration, in this process and on disk
+_PATH_PLANS: PlanStore[PathPlan] = PlanStore(
+    "area-expect", lambda cfg: _area_path_plan(cfg, plan_area(cfg)), PathPlan
+)
 
 
 def _area_path_plan(cfg: SeekerConfig, ap: AreaPlan) -> PathPlan:

@@ -17,7 +17,6 @@ plan) → :class:`control.trial.TrialPlan`.
 from __future__ import annotations
 
 import math
-import threading
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, ClassVar
 
@@ -42,6 +41,7 @@ from control.path_setup import (
     return_limits,
     search_profile,
 )
+from control.plan_store import PlanStore
 from drivers.config import PathConfig, SeekerConfig
 from drivers.errors import ConfigError, TrialError
 from planner.chord_locate import ChordLocator, ErrorBounds, LocateModel, error_bounds_m
@@ -423,29 +423,29 @@ def area_density(geometry: DetectionGeometry, pc: PathConfig) -> Density:
     return geometry.density(np.array(coins))
 
 
-#: area plans by configuration (its repr), planned once per process: seconds of work (the
-#: density of DENSITY_SAMPLES coins, the locators' tables, the envelope of ENVELOPE_SAMPLES
-#: predicted trials) whose tables are read-only once built
-_AREA_PLANS: dict[str, AreaPlan] = {}
-_AREA_PLANS_MAX = 8
-_AREA_LOCK = threading.Lock()
+def _without_state(ap: AreaPlan) -> AreaPlan:
+    """What of an area plan is kept (control.plan_store): not the parts that keep state
+    while they run (the Ruckig returns, the locate model), which plan_area makes anew."""
+    return replace(ap, returns=None, straight=None, model=None)  # type: ignore[arg-type]
+
+
+#: area plans by configuration, planned once per process and kept on disk between processes:
+#: seconds of work (the density of DENSITY_SAMPLES coins, the locators' tables, the envelope
+#: of ENVELOPE_SAMPLES predicted trials) whose tables are read-only once built
+AREA_PLANS: PlanStore[AreaPlan] = PlanStore(
+    "area", lambda cfg: _plan_area(cfg), AreaPlan, _without_state
+)
 
 
 def plan_area(cfg: SeekerConfig) -> AreaPlan:
     """The raster of the configuration, its optimal profile, coin estimator and the box of
     every possible return (TrialError when the optimizer cannot plan it).
 
-    Planned once per configuration in a process; each call gets its own copy of the parts
-    that keep state while they run (the Ruckig returns, the locate model's scratch), so
-    plans returned to two threads never share them."""
-    key = repr(cfg)
-    with _AREA_LOCK:
-        base = _AREA_PLANS.get(key)
-        if base is None:
-            base = _plan_area(cfg)
-            if len(_AREA_PLANS) >= _AREA_PLANS_MAX:
-                _AREA_PLANS.clear()
-            _AREA_PLANS[key] = base
+    Planned once per configuration (:data:`AREA_PLANS`: in the process, and on disk for the
+    next one); each call gets its own copy of the parts that keep state while they run (the
+    Ruckig returns, the locate model's scratch), so plans returned to two threads never
+    share them."""
+    base = AREA_PLANS.get(cfg)
     rc = cfg.ret
     straight = StraightReturn(rc.speed_mps, rc.accel_mps2, rc.jerk_mps3)
     return replace(

@@ -1,5 +1,5 @@
-"""Suite-wide guard: a test leaves the process's signal state (and scheduling policy) as it
-found it.
+"""Suite-wide: the run's plan cache (at the end), and a guard: a test leaves the process's
+signal state (and scheduling policy) as it found it.
 
 A test that runs a command in-process (a campaign, a trial, ``seeker sim``) goes through the
 commands' signal handling; one that left SIGINT ignored, a signal blocked or a wakeup fd set
@@ -44,3 +44,30 @@ def _signals_restored() -> Iterator[None]:
     left = signal.set_wakeup_fd(wakeup)
     assert after == before, f"the test changed the signal state: {before} -> {after}"
     assert left == wakeup, f"the test left the signal wakeup fd {left} (was {wakeup})"
+
+
+# --------------------------------------------------------------------------- plan cache
+
+#: the plan files of this run (control.plan_store): one directory for the whole suite, its
+#: workers and every process they start, made empty at the start and removed at the end,
+#: so that a run plans each configuration once and never reads a plan of another run
+_PLAN_CACHE: str | None = None
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    global _PLAN_CACHE
+    if hasattr(config, "workerinput"):  # an xdist worker: the controller's directory
+        return
+    import tempfile
+
+    from control.plan_store import CACHE_ENV
+
+    _PLAN_CACHE = tempfile.mkdtemp(prefix="seeker-test-plans-")
+    os.environ[CACHE_ENV] = _PLAN_CACHE
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if _PLAN_CACHE is not None:
+        import shutil
+
+        shutil.rmtree(_PLAN_CACHE, ignore_errors=True)
