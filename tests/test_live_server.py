@@ -43,7 +43,10 @@ def test_every_topic_is_advertised_with_its_json_schema() -> None:
 def test_a_viewer_that_stops_reading_never_blocks_the_publisher() -> None:
     payload = json.dumps({"x": "y" * 2000}).encode()
     with LiveServer("127.0.0.1:0") as server:
-        with connect(f"ws://{server.address}", subprotocols=["foxglove.sdk.v1"]) as ws:  # type: ignore[list-item]
+        # a viewer that reads nothing does not read the server's answer to its close either:
+        # it leaves at once instead of waiting the client's default 10 s for it
+        url = f"ws://{server.address}"
+        with connect(url, subprotocols=["foxglove.sdk.v1"], close_timeout=0.1) as ws:  # type: ignore[list-item]
             assert _subscribe_all(ws) == len(fx.TOPICS)
             time.sleep(0.3)  # not an assertion: subscribed; from now on the viewer reads nothing
             n = 100_000  # 200 MB: far beyond any socket buffer and the SDK's backlog

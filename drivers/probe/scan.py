@@ -7,6 +7,7 @@ The scan itself sends no NMT command and changes no node's state (SDO reads neve
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import can
 import canopen
@@ -114,10 +115,14 @@ def confirm_missing(
     network: canopen.Network, cfg: SeekerConfig, disc: Discovery, timeout_s: float
 ) -> None:
     """Ask every expected node not heard from once more, with the full SDO timeout (a slow
-    or loaded bus may answer the scan after the listening window)."""
-    for node_id in expected_nodes(cfg):
-        if node_id not in disc.found and answers(network, node_id, timeout_s):
-            disc.sdo_answered.add(node_id)
+    or loaded bus may answer the scan after the listening window): all at once, so that
+    three missing nodes cost one timeout, not three."""
+    missing = [node_id for node_id in expected_nodes(cfg) if node_id not in disc.found]
+    if not missing:
+        return
+    with ThreadPoolExecutor(len(missing), thread_name_prefix="probe-sdo") as pool:
+        answered = list(pool.map(lambda n: answers(network, n, timeout_s), missing))
+    disc.sdo_answered.update(n for n, ok in zip(missing, answered, strict=True) if ok)
 
 
 def wake(
