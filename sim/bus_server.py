@@ -216,6 +216,9 @@ class BusServer:
         self._stopped = False
         self._load = LoadCounter()
         self._bad = 0
+        #: called (in the dispatch thread, must not block) whenever a client's connection
+        #: ends: the simulator's watchdog counts the normal time again (a killed master)
+        self.client_left: list[Callable[[], None]] = []
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -374,6 +377,13 @@ class BusServer:
 
     def on_connect(self, client: Client) -> None:
         pass
+
+    def on_disconnect(self, client: Client) -> None:
+        for listener in self.client_left:
+            try:
+                listener()
+            except Exception:  # a listener must not take the dispatch thread down
+                log.exception("bus server: a client-left listener failed")
 
     def _register(self, tx: SenderCounters) -> None:
         """Keep ``tx`` in the per-sender statistics (the most recent MAX_SENDERS that sent;

@@ -359,18 +359,19 @@ class SimDrive(SimNode):
         if node_id == self._consumer_node:
             self._consumer_last_ns = wall_ns
 
-    def check_comm(self, wall_ns: int) -> None:
+    def check_comm(self, wall_ns: int, scale: int = 1) -> None:
         """Communication-loss reaction while OPERATION ENABLED: trip (EMCY 0x8130) when no
         life sign for comm_timeout_ms, or when the heartbeat consumer (0x1016:01 = node id
-        << 16 | time [ms], armed by the first heartbeat of that node) misses its time."""
+        << 16 | time [ms], armed by the first heartbeat of that node) misses its time; both
+        times ``scale`` times longer (a lockstep master, sim.simulator)."""
         if self.state is not DriveState.OPERATION_ENABLED:
             return
         timeout_ms = self.cfg.comm_timeout_ms
-        silent = timeout_ms > 0 and wall_ns - self._last_life_ns > timeout_ms * 1_000_000
+        silent = timeout_ms > 0 and wall_ns - self._last_life_ns > scale * timeout_ms * 1_000_000
         missed = (
             self._consumer_ms > 0
             and self._consumer_last_ns > 0
-            and wall_ns - self._consumer_last_ns > self._consumer_ms * 1_000_000
+            and wall_ns - self._consumer_last_ns > scale * self._consumer_ms * 1_000_000
         )
         if silent or missed:
             log.warning(

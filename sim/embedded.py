@@ -89,6 +89,7 @@ def run_embedded(
         bus_faults=server.set_faults,
         frame_loss=frame_loss,
     )
+    server.client_left.append(sim.client_left)  # a lockstep master gone: watchdog as usual
     server.start()
     local = server.attach_local("simulator")
     bus = LocalBus(local)

@@ -30,6 +30,13 @@ index   sub  meaning
         5    duration [ms] of the foreign producers started next (UNSIGNED32; 0 = until
              stopped). Their frames reach every other client and the simulated nodes
              (:class:`ForeignProducer`).
+0x2006  1    master pacing (UNSIGNED8): 0 realtime (the drives' communication watchdog
+             on the wall clock, as on real drives; the default), 1 lockstep: the master
+             does not keep real time (a trial waits for every answer, a loaded host may
+             stall it for a second), so the watchdog allows LOCKSTEP_SILENCE_FACTOR times
+             ``comm_timeout_ms`` and counts the normal time again once a client of the
+             bus server leaves (a killed master's connection closes: its drives trip as
+             before)
 0x2010  1-7  true state (ro REAL32): q1, q2 [rad], dq1, dq2 [rad/s], tool x, y [m],
              distance sensor axis -> coin centre [m] (-1 without a coin)
         8    simulated time [ns] (UNSIGNED64)     9  sensor output (UNSIGNED8)
@@ -65,6 +72,7 @@ OBJ_ARM_RESET = 0x2002
 OBJ_FAULTS = 0x2003
 OBJ_MODEL = 0x2004
 OBJ_FOREIGN = 0x2005
+OBJ_MASTER = 0x2006
 OBJ_TRUE_STATE = 0x2010
 OBJ_TRUE_STATE_PACKED = 0x2011
 
@@ -75,6 +83,7 @@ TRUE_STATE_LAYOUT = struct.Struct("<7fQBII")
 EDS_PATH = str(eds_path("simctl"))
 
 _ABORT_DEVICE_STATE = 0x08000022
+_ABORT_NO_OBJECT = 0x06020000
 #: SDO request retries of the client (a frame-drop fault may swallow requests or answers)
 SDO_RETRIES = 8
 #: how long the client waits for an answer before it retries [s]: canopen's 0.3 s is less
@@ -136,6 +145,7 @@ class World(Protocol):
     def set_model(self, mass_scale: float, friction_scale: float) -> None: ...
     def set_sensor_noise(self, noise_m: float) -> None: ...
     def send_foreign(self, cob_id: int, data: bytes) -> None: ...
+    def set_lockstep_master(self, lockstep: bool) -> None: ...
     def model(self) -> tuple[float, float, float]: ...
     def coin(self) -> tuple[float, float] | None: ...
     def true_state(self) -> TrueState: ...
@@ -269,6 +279,10 @@ class SimControlNode(SimNode):
             self._model(subindex, float(value))
         elif index == OBJ_FOREIGN:
             self._foreign(subindex, int(value))
+        elif index == OBJ_MASTER and subindex == 1:
+            if value not in (0, 1):
+                raise self.refuse_value()
+            self.world.set_lockstep_master(bool(value))
 
     def _fault(self, sub: int, value: int) -> None:
         w = self.world
@@ -408,6 +422,26 @@ class SimControlClient:
 
     def remove_coin(self) -> None:
         self._write(OBJ_COIN, 3, 0)
+
+    def declare_pacing(self, lockstep: bool) -> bool:
+        """Tell the simulator how this master paces its SYNCs (0x2006:1): lockstep, and a
+        host that stalls it does not trip the drives' communication watchdog. False when the
+        simulator has no such object (an older one: its watchdog stays on the wall clock)."""
+        try:
+            self.node.sdo[OBJ_MASTER][1].raw = int(lockstep)
+        except canopen.SdoAbortedError as exc:
+            if exc.code == _ABORT_NO_OBJECT:
+                return False
+            raise DeviceError(
+                f"simulation control 0x{OBJ_MASTER:04X}:1 = {int(lockstep)} failed: {exc}",
+                self.node_id,
+            ) from None
+        except canopen.SdoCommunicationError as exc:
+            raise DeviceError(
+                f"simulation control 0x{OBJ_MASTER:04X}:1 = {int(lockstep)} failed: {exc}",
+                self.node_id,
+            ) from None
+        return True
 
     def reset_arm(self, q1_rad: float, q2_rad: float) -> None:
         """Put the arm at rest at joint angles (q1, q2) [rad]."""

@@ -67,6 +67,11 @@ STALL_NS = 4 * int(TICK_S * 1e9)
 #: than a lockstep controller waits for a lost SYNC's answers, control.lockstep_timeout_ms)
 SYNC_FLOW_NS = 1_000_000_000
 
+#: a master that declared lockstep pacing (sim-control 0x2006:1) may be silent this many
+#: times the drives' comm_timeout_ms before they trip (a loaded host stalls it, the bus
+#: waits for it), until a client of the bus server leaves (sim.sim_control)
+LOCKSTEP_SILENCE_FACTOR = 10
+
 
 class BusFaultsFn(Protocol):
     """set_faults of the bus model (sim.bus_server.BusServer.set_faults)."""
@@ -151,6 +156,8 @@ class Simulator:
     ) -> None:
         self.cfg = validate(cfg)
         self.comm_watchdog = comm_watchdog  # see tick()
+        #: the master declared lockstep pacing (sim-control 0x2006:1), see tick()
+        self.lockstep_master = False
         self.seed = seed
         self.period_ns = cfg.control.period_ns
         self._period_s = self.period_ns * 1e-9
@@ -403,7 +410,7 @@ class Simulator:
                 if self.comm_watchdog:
                     if stall_ns > STALL_NS:
                         d.excuse_silence(stall_ns)
-                    d.check_comm(wall)
+                    d.check_comm(wall, LOCKSTEP_SILENCE_FACTOR if self.lockstep_master else 1)
             if flowing:
                 return
             t = self.time_ns
@@ -558,6 +565,25 @@ class Simulator:
         receives it, and so do the simulated nodes, as from any other node."""
         self._send(cob_id, data)
         self.handle(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+
+    def set_lockstep_master(self, lockstep: bool) -> None:
+        """The master's pacing (sim-control 0x2006:1): lockstep stretches the drives'
+        communication watchdog by LOCKSTEP_SILENCE_FACTOR (a master that does not keep real
+        time, on a host that stalls it), realtime keeps it as on real drives."""
+        if lockstep != self.lockstep_master:
+            log.info(
+                "master pacing %s: the drives' communication watchdog allows %d x "
+                "comm_timeout_ms of silence",
+                "lockstep" if lockstep else "realtime",
+                LOCKSTEP_SILENCE_FACTOR if lockstep else 1,
+            )
+        self.lockstep_master = lockstep
+
+    def client_left(self) -> None:
+        """A client of the bus server disconnected: perhaps the lockstep master, killed, so
+        the watchdog counts the normal time again (its drives trip as a real drive would)."""
+        if self.lockstep_master:
+            self.set_lockstep_master(False)
 
     def model(self) -> tuple[float, float, float]:
         """(mass scale, friction scale, sensor noise [m]) in effect."""

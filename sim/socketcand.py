@@ -156,6 +156,10 @@ class TransportSink(Protocol):
         """A client connected."""
         ...
 
+    def on_disconnect(self, client: Client) -> None:
+        """A client's connection ended (it closed it, it broke, or the server dropped it)."""
+        ...
+
 
 class SocketcandTransport:
     """Listener, client sockets and the selector of the bus server (see the module
@@ -331,6 +335,7 @@ class SocketcandTransport:
 
     def close_client(self, client: Client, reason: str | None) -> None:
         """Disconnect ``client`` (a reason: the server dropped it; logged and counted)."""
+        known = any(c is client for c in self.clients.values())
         fd = client.sock.fileno()
         if fd >= 0 and self._selector is not None:
             with contextlib.suppress(KeyError, ValueError, OSError):
@@ -344,6 +349,8 @@ class SocketcandTransport:
         if reason is not None:
             self.kicked += 1
             log.warning("bus server dropped client %s: %s", client.name, reason)
+        if known:
+            self.sink.on_disconnect(client)
 
     def _read(self, client: Client) -> None:
         if client.paused:

@@ -103,17 +103,6 @@ class Cluster:
                     out.append(pid)
         return out
 
-    def busy_worker_pid(self) -> int | None:
-        """The pid of a worker process that runs a trial now (the scheduler's ``processing``),
-        None while none does. Killing a worker that is between two trials proves nothing:
-        Dask gives its next trials to the other one and nothing is retried."""
-        from distributed import Client
-
-        with Client(f"tcp://{self.address}", timeout=30) as client:
-            pids = client.run(os.getpid)
-            busy = [addr for addr, keys in client.processing().items() if keys]
-        return pids[busy[0]] if busy and busy[0] in pids else None
-
     def stop(self) -> None:
         if self.worker is not None:
             _stop(self.worker)
@@ -176,32 +165,42 @@ def test_real_trials_on_a_real_cluster(cluster: Cluster, tmp_path: Path) -> None
 
 
 def test_a_worker_killed_mid_campaign_never_hangs_it(cluster: Cluster, tmp_path: Path) -> None:
+    """SIGKILL of a worker process in the middle of a trial: the campaign ends, every
+    trial accounted for, the killed one retried (Dask ran it again) or marked failed. The
+    victim is a worker the scheduler says runs a task now (``processing``, polled through
+    one client opened beforehand): one between two trials has nothing to retry."""
+    from distributed import Client
+
     out = tmp_path / "c"
-    proc = subprocess.Popen(
-        [*_campaign(cluster.address, str(out), "--targets", "5"), "--no-progress"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=_env(),
-        cwd=ROOT,
-    )
-    try:
-        end = time.monotonic() + 120
-        while not list(out.glob("*/*.json")):  # a trial finished: the workers are busy
-            assert time.monotonic() < end and proc.poll() is None, "no trial finished"
-            time.sleep(0.1)
-        assert len(cluster.worker_processes()) == 2
-        victim = None
-        while victim is None:  # a worker in the middle of a trial
-            assert time.monotonic() < end and proc.poll() is None, "no worker is busy"
-            victim = cluster.busy_worker_pid()
-        assert victim in cluster.worker_processes()
-        os.kill(victim, signal.SIGKILL)
-        stdout, stderr = proc.communicate(timeout=300)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+    with Client(f"tcp://{cluster.address}", timeout=30) as client:
+        pids = client.run(os.getpid)  # worker address -> its process
+        assert sorted(pids.values()) == sorted(cluster.worker_processes())
+        proc = subprocess.Popen(
+            [*_campaign(cluster.address, str(out), "--targets", "5"), "--no-progress"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=_env(),
+            cwd=ROOT,
+        )
+        try:
+            end = time.monotonic() + 120
+            while not list(out.glob("*/*.json")):  # a trial finished: the workers are busy
+                assert time.monotonic() < end and proc.poll() is None, "no trial finished"
+                time.sleep(0.05)
+            victim = None
+            while victim is None:  # a worker in the middle of a trial
+                assert time.monotonic() < end and proc.poll() is None, "no worker is busy"
+                busy = [addr for addr, keys in client.processing().items() if keys]
+                victim = pids.get(busy[0]) if busy else None
+                if victim is None:
+                    time.sleep(0.01)
+            os.kill(victim, signal.SIGKILL)
+            stdout, stderr = proc.communicate(timeout=300)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
     assert proc.returncode in (0, 1), stdout + stderr
     finished = len(list(out.glob("*/t*.json")))
     failed = stdout.count("  failed ")

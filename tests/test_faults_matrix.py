@@ -768,6 +768,36 @@ def test_controller_killed_drives_fall_back_on_their_own(
     assert_only_sim_child(shared_sim)
 
 
+def test_a_lockstep_trial_its_host_stops_for_a_while_does_not_trip_the_drives(
+    shared_sim: SimProcess, injector: Injector, tmp_path: Path
+) -> None:
+    """SIGSTOP of a lockstep ``seeker trial`` over the wire for three communication timeouts
+    (a loaded host that does not run it), then SIGCONT: the trial goes on and completes over
+    the coin, no drive tripped. It declared lockstep pacing (sim-control 0x2006), so the
+    simulated drives wait for it; a killed one still trips them (the test above), and a
+    realtime master is held to the drives' own timeout (test_sim_drive.py)."""
+    injector.clear()
+    out = tmp_path / "stopped.mcap"
+    timeout_s = max(d.comm_timeout_ms for d in CFG.drives) / 1e3
+    with listening(injector) as log:
+        proc = _trial_cli("--port", str(shared_sim.port), "--out", str(out), "--json")
+        _wait_for(lambda: log.syncs > 300, 60.0, "300 SYNCs of the trial")
+        proc.send_signal(signal.SIGSTOP)
+        try:
+            before = log.syncs
+            # not an assertion: the host does not run the trial for three timeouts
+            time.sleep(3 * timeout_s)
+            during = log.syncs - before
+        finally:
+            proc.send_signal(signal.SIGCONT)
+        stdout, stderr = proc.communicate(timeout=120)
+    assert during <= 1, f"{during} SYNCs while the trial was stopped"  # one may be in flight
+    assert proc.returncode == 0, stderr
+    assert '"stop_reason": "completed_found"' in stdout, stdout
+    assert not [cob for cob, data in log.emcy if data[:2] == b"\x30\x81"]
+    assert_only_sim_child(shared_sim)
+
+
 def test_controller_sigterm_mid_trial_is_a_controlled_stop(
     shared_sim: SimProcess, injector: Injector, tmp_path: Path
 ) -> None:

@@ -240,6 +240,47 @@ def test_the_simulators_own_stall_is_no_communication_loss() -> None:
     assert decode_emcy(m.sent(0x81, mark)[0]).error_code == 0x8130
 
 
+def test_a_lockstep_master_may_stall_until_a_client_leaves() -> None:
+    """A master that declared lockstep pacing (sim-control 0x2006:1 = 1) is allowed
+    LOCKSTEP_SILENCE_FACTOR times the communication timeout of silence (a loaded host
+    stalls it; the bus waits for it); once a client of the bus leaves (a killed master's
+    connection closes) the normal timeout counts again, from the last life sign."""
+    from sim.simulator import LOCKSTEP_SILENCE_FACTOR
+
+    timeout_ms = CFG.drives[0].comm_timeout_ms
+    m = Master()
+    simctl = CFG.sim_control.node_id
+    assert m.sdo_write(simctl, 0x2006, 1, b"\x01")[0] == 0x60  # accepted
+    assert m.sim.lockstep_master
+    assert m.sdo_write(simctl, 0x2006, 1, b"\x02")[0] == 0x80  # 0 or 1 only
+    m.enable(1, 2)
+    m.sync(5)
+    m.idle(3 * timeout_ms)  # three timeouts of a stalled lockstep master
+    assert [d.state for d in m.sim.drives] == [DriveState.OPERATION_ENABLED] * 2
+    m.sim.client_left()
+    mark = m.mark()
+    m.idle(20)
+    assert [d.state for d in m.sim.drives] == [DriveState.FAULT] * 2
+    assert decode_emcy(m.sent(0x81, mark)[0]).error_code == 0x8130
+    assert not m.sim.lockstep_master
+    # still a watchdog while declared: silence beyond the stretched time trips
+    m2 = Master()
+    m2.sim.set_lockstep_master(True)
+    m2.enable(1, 2)
+    m2.sync(5)
+    m2.idle(LOCKSTEP_SILENCE_FACTOR * timeout_ms - 100)
+    assert [d.state for d in m2.sim.drives] == [DriveState.OPERATION_ENABLED] * 2
+    m2.idle(200)
+    assert [d.state for d in m2.sim.drives] == [DriveState.FAULT] * 2
+    # a realtime master: the drives' own timeout, as on real hardware
+    m3 = Master()
+    assert m3.sdo_write(simctl, 0x2006, 1, b"\x00")[0] == 0x60
+    m3.enable(1, 2)
+    m3.sync(5)
+    m3.idle(timeout_ms + 20)
+    assert [d.state for d in m3.sim.drives] == [DriveState.FAULT] * 2
+
+
 def test_a_host_stall_is_no_communication_loss_in_the_twin() -> None:
     """The in-process twin steps the simulator in the controller's own thread: a stalled
     host stalls the bus with it, so its drives keep no wall-clock watchdog (the wire's

@@ -215,7 +215,9 @@ def run_identification(
         bus, network = connect_trial_bus(stack, cfg, session, sim_cfg, sim_config_path)
         before_enable = None
         if cfg.sim_control.node_id:
-            SimControlClient(network, cfg.sim_control.node_id).reset_arm(*plan.start_q_rad)
+            simctl = SimControlClient(network, cfg.sim_control.node_id)
+            simctl.declare_pacing(req.pace is Pacing.LOCKSTEP)  # as a trial does
+            simctl.reset_arm(*plan.start_q_rad)
         elif prompt is not None:
             ask = prompt
 

@@ -299,10 +299,14 @@ def _wait_ready(proc: subprocess.Popen[str], port: int, err_file: Any) -> None:
 # --------------------------------------------------------------------------- the trial
 
 
-def _stage_sim(cfg: SeekerConfig, network: canopen.Network, tp: TrialPlan) -> Any:
-    """Place the coin and reset the arm through the simulation-control node; returns the
-    client (for the final true state)."""
+def _stage_sim(
+    cfg: SeekerConfig, network: canopen.Network, tp: TrialPlan, pace: Pacing
+) -> Any:
+    """Place the coin and reset the arm through the simulation-control node, and say how
+    the trial paces its SYNCs (a lockstep trial on a loaded host does not trip the drives'
+    communication watchdog); returns the client (for the final true state)."""
     client = SimControlClient(network, cfg.sim_control.node_id)
+    client.declare_pacing(pace is Pacing.LOCKSTEP)
     client.place_coin(*tp.coin_xy_m)
     client.reset_arm(*tp.start_q_rad)
     return client
@@ -406,7 +410,7 @@ def run_trial(
         client = None
         before_enable = None
         if cfg.sim_control.node_id:
-            client = _stage_sim(cfg, network, tp)
+            client = _stage_sim(cfg, network, tp, req.pace)
         elif prompt is not None:
             ask = prompt
 
