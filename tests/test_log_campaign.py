@@ -322,3 +322,41 @@ def test_cli_bad_input_exits_2_with_a_message(
     assert "dask://HOST:PORT" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         cli_main(["campaign", "--targets", "0", "--out", str(tmp_path)])
+
+
+def test_a_pool_that_breaks_between_two_submits_loses_no_trial() -> None:
+    """A worker that died after the last wait breaks the pool at the next ``submit``
+    (BrokenProcessPool there, not at a result: seen once in a soak run, a traceback instead
+    of a retry): the trial not yet submitted goes back to the queue as it was (it never
+    ran), the ones in flight are queued again for a second attempt."""
+    import collections
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    from tools.campaign.executors import _run_pool
+
+    specs = list(_plan(2).specs("/tmp/unused"))[:3]
+
+    class BreakingPool:
+        """Runs the first submit (a trial in flight), breaks at the second."""
+
+        def __init__(self) -> None:
+            self.submitted: list[str] = []
+
+        def submit(self, fn: Any, run_fn: Any, spec: TrialSpec) -> Future[Any]:
+            if self.submitted:
+                raise BrokenProcessPool("A child process terminated abruptly")
+            self.submitted.append(spec.trial_id)
+            return Future()  # running, never finished: its worker is the one that died
+
+        def shutdown(self, wait: bool = True, cancel_futures: bool = False) -> None:
+            pass
+
+    queue = collections.deque(specs)
+    attempts: dict[str, int] = {}
+    pool = BreakingPool()
+    done = list(_run_pool(fake_trial, queue, 2, attempts, pool))  # type: ignore[arg-type]
+    assert done == []  # nothing finished, nothing failed: all of it goes round again
+    assert pool.submitted == [specs[0].trial_id]
+    assert [s.trial_id for s in queue] == [s.trial_id for s in specs]  # all three, in order
+    assert attempts == {specs[0].trial_id: 1}  # only the one that was running

@@ -225,7 +225,15 @@ def _run_pool(
         while (queue or inflight) and not broken:
             while queue and len(inflight) < workers:  # in flight = running: known on a crash
                 s = queue.popleft()
-                inflight[pool.submit(execute, run_fn, s)] = s
+                try:
+                    fut = pool.submit(execute, run_fn, s)
+                except BrokenProcessPool:  # a worker died since the last wait: s never ran
+                    queue.appendleft(s)
+                    broken = True
+                    break
+                inflight[fut] = s
+            if broken:
+                break
             done, _ = wait(inflight, return_when=FIRST_COMPLETED)
             for fut in done:
                 s = inflight.pop(fut)
