@@ -19,9 +19,9 @@ pass at once; when the clients together offer more, each sender's frames wait in
 transmit queue and the queue heads go out lowest CAN id first. A frame that waited carries
 the time it was released as its timestamp.
 
-Back-pressure, never loss: a sender whose transmit queue (frames accepted and not yet on
-the wire: arbitration queue and delay line) holds ``max_pending`` frames is held back until
-the queue is down to half: a TCP client is no longer read, so its TCP window closes and its
+Back-pressure, never loss: a sender whose transmit queue (frames accepted and not yet on the
+wire: arbitration queue and delay line) holds ``max_pending`` frames is held back until the
+queue is down to half: a TCP client is no longer read, so its TCP window closes and its
 ``send()`` blocks, as a blocking SocketCAN write does; a local port's ``send`` raises
 python-can's ``CanOperationError`` with ``error_code`` ENOBUFS, as a SocketCAN raw socket
 does when its transmit queue is full (it never blocks: it may be called in the dispatch
@@ -216,8 +216,7 @@ class BusServer:
         self._stopped = False
         self._load = LoadCounter()
         self._bad = 0
-        #: called (in the dispatch thread, must not block) whenever a client's connection
-        #: ends: the simulator's watchdog counts the normal time again (a killed master)
+        #: called in the dispatch thread when a client leaves (Simulator.client_left)
         self.client_left: list[Callable[[], None]] = []
 
     # ------------------------------------------------------------------ lifecycle
@@ -379,11 +378,8 @@ class BusServer:
         pass
 
     def on_disconnect(self, client: Client) -> None:
-        for listener in self.client_left:
-            try:
-                listener()
-            except Exception:  # a listener must not take the dispatch thread down
-                log.exception("bus server: a client-left listener failed")
+        for listener in self.client_left:  # each returns at once and never raises
+            listener()
 
     def _register(self, tx: SenderCounters) -> None:
         """Keep ``tx`` in the per-sender statistics (the most recent MAX_SENDERS that sent;

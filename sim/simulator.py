@@ -67,9 +67,8 @@ STALL_NS = 4 * int(TICK_S * 1e9)
 #: than a lockstep controller waits for a lost SYNC's answers, control.lockstep_timeout_ms)
 SYNC_FLOW_NS = 1_000_000_000
 
-#: a master that declared lockstep pacing (sim-control 0x2006:1) may be silent this many
-#: times the drives' comm_timeout_ms before they trip (a loaded host stalls it, the bus
-#: waits for it), until a client of the bus server leaves (sim.sim_control)
+#: a lockstep master (sim-control 0x2006:1) may be silent this many times the drives'
+#: comm_timeout_ms (a loaded host stalls it) until a bus client leaves (sim.sim_control)
 LOCKSTEP_SILENCE_FACTOR = 10
 
 
@@ -156,8 +155,7 @@ class Simulator:
     ) -> None:
         self.cfg = validate(cfg)
         self.comm_watchdog = comm_watchdog  # see tick()
-        #: the master declared lockstep pacing (sim-control 0x2006:1), see tick()
-        self.lockstep_master = False
+        self.lockstep_master = False  # declared by sim-control 0x2006:1, see tick()
         self.seed = seed
         self.period_ns = cfg.control.period_ns
         self._period_s = self.period_ns * 1e-9
@@ -568,22 +566,14 @@ class Simulator:
 
     def set_lockstep_master(self, lockstep: bool) -> None:
         """The master's pacing (sim-control 0x2006:1): lockstep stretches the drives'
-        communication watchdog by LOCKSTEP_SILENCE_FACTOR (a master that does not keep real
-        time, on a host that stalls it), realtime keeps it as on real drives."""
+        watchdog by LOCKSTEP_SILENCE_FACTOR, realtime keeps it as on real drives."""
         if lockstep != self.lockstep_master:
-            log.info(
-                "master pacing %s: the drives' communication watchdog allows %d x "
-                "comm_timeout_ms of silence",
-                "lockstep" if lockstep else "realtime",
-                LOCKSTEP_SILENCE_FACTOR if lockstep else 1,
-            )
+            log.info("master pacing: %s", "lockstep" if lockstep else "realtime")
         self.lockstep_master = lockstep
 
     def client_left(self) -> None:
-        """A client of the bus server disconnected: perhaps the lockstep master, killed, so
-        the watchdog counts the normal time again (its drives trip as a real drive would)."""
-        if self.lockstep_master:
-            self.set_lockstep_master(False)
+        """A bus client disconnected (perhaps a killed lockstep master): watchdog as usual."""
+        self.set_lockstep_master(False)
 
     def model(self) -> tuple[float, float, float]:
         """(mass scale, friction scale, sensor noise [m]) in effect."""
