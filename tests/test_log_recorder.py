@@ -561,3 +561,49 @@ def test_signed_speed_follows_the_tangent_of_the_path_at_s_ref(tmp_path: Path) -
             rec.cycle(record(k, x=turn.position_m(s_m), v=v, s_m=s_m))
     speeds = [m.data["speed_act_mps"] for m in read_mcap(path).topic("/task")]
     assert speeds == pytest.approx([0.3, 0.3, 0.3, -0.2])
+
+
+# ------------------------------------------------------------------- interrupted while opening
+
+
+@pytest.mark.parametrize("where", ["header", "writer start"])
+def test_ctrl_c_while_the_recorder_opens_leaves_no_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, where: str
+) -> None:
+    """A signal that interrupts the constructor (Ctrl-C raises KeyboardInterrupt anywhere):
+    nothing was recorded, so no file, rather than a header cut in the middle of its metadata
+    (found by the random-signal test of a soak run: a 4.5 kB file that ended inside the
+    configuration's JSON)."""
+    import threading
+
+    from tools.recording import mcap_file
+
+    def interrupt(*args: Any, **kwargs: Any) -> None:
+        raise KeyboardInterrupt
+
+    if where == "header":
+        monkeypatch.setattr(mcap_file.McapTrialFile, "_start", interrupt)
+    else:
+        monkeypatch.setattr(threading.Thread, "start", interrupt)
+    path = tmp_path / "t.mcap"
+    opened: list[Any] = []
+    with pytest.raises(KeyboardInterrupt):
+        open_recorder(str(path), CFG, META, opened=opened)
+    assert not path.exists() and opened == []
+
+
+def test_a_recorder_that_ran_is_its_owners_to_close_even_if_its_return_was_cut(
+    tmp_path: Path,
+) -> None:
+    """The trial runner registers its closing before it opens the recorder; the recorder
+    joins ``opened`` as the last step of its constructor, so a signal between that and the
+    caller's next line still leaves a complete file when the owner unwinds."""
+    import contextlib
+
+    path = tmp_path / "t.mcap"
+    with pytest.raises(KeyboardInterrupt), contextlib.ExitStack() as stack:
+        opened: list[Any] = []
+        stack.callback(lambda: [r.close() for r in opened])
+        open_recorder(str(path), CFG, META, opened=opened)
+        raise KeyboardInterrupt  # the caller never got to keep the recorder
+    assert read_mcap(str(path)).complete

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 from dataclasses import asdict
 from typing import IO, Any
 
@@ -46,6 +47,11 @@ class McapTrialFile:
             self._start(cfg, meta, chunk_size_bytes, compress)
         except Exception:  # a full disk at the first write: the caller records the error
             self.abort()
+            raise
+        except BaseException:  # Ctrl-C/SIGTERM mid-header: nothing was recorded, no file
+            self.abort()
+            with contextlib.suppress(OSError):
+                os.unlink(path)
             raise
 
     def _start(

@@ -26,6 +26,7 @@ unfenced write index was not safe on weakly ordered CPUs.)
 from __future__ import annotations
 
 import atexit
+import contextlib
 import json
 import signal
 import sys
@@ -153,6 +154,9 @@ class McapRecorder:
         switch_interval_s: see :class:`SwitchInterval`; None leaves it alone.
         yield_every: the writer releases the GIL (``time.sleep(0)``) after every this many
             items (a power of two; 0 = never), so that the cycle rarely waits for it.
+        opened: the recorder appends itself once it runs, as the last step of its
+            constructor: an owner that registered their closing before (the trial's exit
+            stack) closes it even when a signal interrupts the constructor's return.
     """
 
     def __init__(
@@ -171,6 +175,7 @@ class McapRecorder:
         compress: bool = True,
         switch_interval_s: float | None = 2e-4,
         yield_every: int = 0,
+        opened: list[McapRecorder] | None = None,
     ) -> None:
         _check_options(meta, queue_capacity, chunk_size_bytes, flush_interval_s)
         if yield_every < 0 or (yield_every & (yield_every - 1)) != 0:
@@ -188,13 +193,9 @@ class McapRecorder:
         self._written = 0
         self._last_ts_ns = 0
         self._file: McapTrialFile | None = None
-        if path is not None:
-            try:
-                self._file = McapTrialFile(self.path, cfg, dict(meta), chunk_size_bytes, compress)
-            except ConfigError:
-                raise
-            except Exception as exc:  # the header could not be written: as any write error
-                self._error = exc
+        # everything slow before the file exists (the arm's frames load its model): a
+        # Ctrl-C in the middle of this constructor leaves no file or, past it, a recorder
+        # in ``opened`` that its owner closes
         self._enc = TrialEncoder(
             cfg,
             dict(meta),
@@ -206,8 +207,25 @@ class McapRecorder:
         )
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
         self._yield_mask = yield_every - 1 if yield_every > 0 else -1
-        self._switch = SwitchInterval(switch_interval_s)
-        self._thread.start()
+        if path is not None:
+            try:
+                self._file = McapTrialFile(self.path, cfg, dict(meta), chunk_size_bytes, compress)
+            except ConfigError:
+                raise
+            except Exception as exc:  # the header could not be written: as any write error
+                self._error = exc
+        try:
+            self._switch = SwitchInterval(switch_interval_s)
+            self._thread.start()
+        except BaseException:  # interrupted before the writer runs: no recording, no file
+            self._state = RecorderState.CLOSED
+            if self._file is not None:
+                self._file.abort()
+                with contextlib.suppress(OSError):
+                    Path(self.path).unlink()
+            raise
+        if opened is not None:
+            opened.append(self)
 
     # ----------------------------------------------------------------- TelemetrySink (cycle side)
 

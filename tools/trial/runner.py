@@ -455,16 +455,18 @@ def open_recording(
     ``sink`` or both."""
     recorder = None
     if req.out_path or live is not None:
+        opened: list[Any] = []  # closed by the stack, registered before the file exists
+        stack.callback(lambda: [r.close() for r in opened])
         recorder = open_recorder(
             req.out_path,
             cfg,
             meta,
             live=live,
+            opened=opened,
             # a lockstep cycle has no deadline: CPython's switch interval, not the
             # recorder's short one (a GIL handoff every 0.2 ms costs a lockstep trial ~13 %)
             **({"switch_interval_s": None} if req.pace is Pacing.LOCKSTEP else {}),
         )
-        stack.callback(recorder.close)
         if may_handle_signals():
             stack.callback(install_signal_finaliser(recorder))
     out: TelemetrySink | None = sink
