@@ -306,3 +306,33 @@ def test_wire_trial_and_its_simulator_stop_cleanly_on_signals(tmp_path: Path) ->
             _readable(out)
         finally:
             child.close()
+
+
+_LATE = r"""
+import os, signal, sys
+from tools.cli import stop_signal
+with stop_signal.StopSignal() as stop:
+    os.kill(os.getpid(), signal.SIGTERM)  # the stop request
+    assert stop.wait(30), "no stop seen"
+stop_signal.ignore_late_stop_signals()
+os.kill(os.getpid(), signal.SIGTERM)  # a late one, as the interpreter is about to finalise
+os.kill(os.getpid(), signal.SIGINT)
+print("still here", flush=True)
+"""
+
+
+def test_a_stop_signal_after_the_command_is_done_is_ignored_on_the_way_out() -> None:
+    """Once a stop came, the process's own command line leaves SIGINT/SIGTERM ignored:
+    Python's finalisation restores the default action of handled signals (not of ignored
+    ones), so a late second SIGTERM would kill a `seeker bus` that stopped cleanly (exit -15,
+    seen in a soak run); in-process calls of main(argv) leave the handlers alone."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _LATE], cwd=ROOT, env=_env(), capture_output=True, text=True,
+        timeout=60,
+    )
+    assert (proc.returncode, proc.stdout) == (0, "still here\n"), proc.stderr
+    before = signal.getsignal(signal.SIGTERM)
+    from tools.cli import main
+
+    assert main(["bus", "--stats-interval", "-1"]) == 2  # a command line of a test
+    assert signal.getsignal(signal.SIGTERM) is before

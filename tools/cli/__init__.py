@@ -24,6 +24,7 @@ from drivers.errors import SeekerError
 from planner.errors import PlanningError
 from tools.cli.args import bench, bus, campaign, dump, identify, plan, probe, report, sim, trial
 from tools.cli.argtypes import allow_negative_values
+from tools.cli.stop_signal import ignore_late_stop_signals
 
 #: subcommand -> its argument module; the order is the order of ``seeker --help``
 COMMANDS: dict[str, ModuleType] = {
@@ -68,6 +69,16 @@ def implementation(command: str) -> ModuleType:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """The ``seeker`` command; ``argv`` None: this process's own command line, which exits
+    next (a stop signal that came makes any later one ignored: see
+    :func:`~tools.cli.stop_signal.ignore_late_stop_signals`)."""
+    code = _main(argv)
+    if argv is None:
+        ignore_late_stop_signals()
+    return code
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(implementation(args.command).run(args))

@@ -26,6 +26,20 @@ from typing import Any, Self
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
+#: stop signals this process received through the handlers below (list.append: atomic)
+_RECEIVED: list[int] = []
+
+
+def ignore_late_stop_signals() -> None:
+    """Once a stop signal came, SIGINT and SIGTERM are ignored from here on: for a process
+    about to exit (its own command line done). Python's finalisation puts back the default
+    action of every signal it handled (not of an ignored one), so a second SIGTERM landing
+    as the interpreter shuts down (a trial's own and the parent-death signal) would turn
+    exit 0 into death by SIGTERM (-15, seen in a soak run of `seeker bus`)."""
+    if _RECEIVED and threading.current_thread() is threading.main_thread():
+        for s in STOP_SIGNALS:
+            signal.signal(s, signal.SIG_IGN)
+
 
 class StopSignal:
     """``with StopSignal() as stop: while not stop.wait(0.2): ...`` (main thread only).
@@ -42,7 +56,8 @@ class StopSignal:
         self._installed = False
 
     def _handler(self, signum: int, frame: FrameType | None) -> None:
-        # No lock, no I/O, no call into anything that may take one: two attribute stores.
+        # No lock, no I/O, no call into anything that may take one: attribute stores.
+        _RECEIVED.append(signum)
         self.count += 1
         if self.received is None:
             self.received = signum
@@ -119,6 +134,7 @@ def interrupt_once() -> Iterator[list[int]]:
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         received.append(signum)  # list.append: atomic, no lock of ours
+        _RECEIVED.append(signum)
         if len(received) == 1:
             raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
