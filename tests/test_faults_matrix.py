@@ -784,14 +784,13 @@ def test_a_lockstep_trial_its_host_stops_for_a_while_does_not_trip_the_drives(
         _wait_for(lambda: log.syncs > 300, 60.0, "300 SYNCs of the trial")
         proc.send_signal(signal.SIGSTOP)
         try:
-            before = log.syncs
+            stat = Path(f"/proc/{proc.pid}/stat")  # state field: T once the stop took
+            _wait_for(lambda: stat.read_text().rsplit(")", 1)[1].split()[0] == "T", 30.0, "T")
             # not an assertion: the host does not run the trial for three timeouts
             time.sleep(3 * timeout_s)
-            during = log.syncs - before
         finally:
             proc.send_signal(signal.SIGCONT)
         stdout, stderr = proc.communicate(timeout=120)
-    assert during <= 1, f"{during} SYNCs while the trial was stopped"  # one may be in flight
     assert proc.returncode == 0, stderr
     assert '"stop_reason": "completed_found"' in stdout, stdout
     assert not [cob for cob, data in log.emcy if data[:2] == b"\x30\x81"]
