@@ -23,6 +23,7 @@ import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from procs import children_of
@@ -167,9 +168,13 @@ def test_real_trials_on_a_real_cluster(cluster: Cluster, tmp_path: Path) -> None
 def test_a_worker_killed_mid_campaign_never_hangs_it(cluster: Cluster, tmp_path: Path) -> None:
     """SIGKILL of a worker process in the middle of a trial: the campaign ends, every
     trial accounted for, the killed one retried (Dask ran it again) or marked failed. The
-    victim is a worker the scheduler says runs a task now (``processing``, polled through
-    one client opened beforehand): one between two trials has nothing to retry."""
+    victim is a worker that executes a task now (its own state, polled through one client
+    opened beforehand): one between two trials, or with trials only queued for it, has
+    nothing to retry."""
     from distributed import Client
+
+    def executing(dask_worker: Any) -> int:  # a closure: cloudpickle sends it by value
+        return len(dask_worker.state.executing)
 
     out = tmp_path / "c"
     with Client(f"tcp://{cluster.address}", timeout=30) as client:
@@ -189,9 +194,9 @@ def test_a_worker_killed_mid_campaign_never_hangs_it(cluster: Cluster, tmp_path:
                 assert time.monotonic() < end and proc.poll() is None, "no trial finished"
                 time.sleep(0.05)
             victim = None
-            while victim is None:  # a worker in the middle of a trial
+            while victim is None:  # a worker in the middle of a trial (executing, not queued)
                 assert time.monotonic() < end and proc.poll() is None, "no worker is busy"
-                busy = [addr for addr, keys in client.processing().items() if keys]
+                busy = [a for a, n in client.run(executing).items() if n]
                 victim = pids.get(busy[0]) if busy else None
                 if victim is None:
                     time.sleep(0.01)
