@@ -142,11 +142,6 @@ class PlanStore(Generic[T]):
                 self._memo[key] = found
             return found
 
-    def forget(self) -> None:
-        """Drop what this process keeps (the files stay)."""
-        with self._lock:
-            self._memo.clear()
-
     def path_for(self, key: str) -> Path | None:
         """The file of configuration ``key`` (its repr), None without a cache directory."""
         directory = cache_dir()

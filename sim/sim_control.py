@@ -395,13 +395,18 @@ class SimControlClient:
 
     # ---- SDO helpers
 
-    def _write(self, index: int, sub: int, value: int | float) -> None:
+    def _write(self, index: int, sub: int, value: int | float, absent_ok: bool = False) -> bool:
+        """Write index:sub; False (instead of DeviceError) when ``absent_ok`` and the
+        simulator has no such object."""
         try:
             self.node.sdo[index][sub].raw = value
         except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as exc:
+            if absent_ok and getattr(exc, "code", None) == _ABORT_NO_OBJECT:
+                return False
             raise DeviceError(
                 f"simulation control 0x{index:04X}:{sub} = {value!r} failed: {exc}", self.node_id
             ) from None
+        return True
 
     def _upload(self, index: int) -> bytes:
         try:
@@ -427,21 +432,7 @@ class SimControlClient:
         """Tell the simulator how this master paces its SYNCs (0x2006:1): lockstep, and a
         host that stalls it does not trip the drives' communication watchdog. False when the
         simulator has no such object (an older one: its watchdog stays on the wall clock)."""
-        try:
-            self.node.sdo[OBJ_MASTER][1].raw = int(lockstep)
-        except canopen.SdoAbortedError as exc:
-            if exc.code == _ABORT_NO_OBJECT:
-                return False
-            raise DeviceError(
-                f"simulation control 0x{OBJ_MASTER:04X}:1 = {int(lockstep)} failed: {exc}",
-                self.node_id,
-            ) from None
-        except canopen.SdoCommunicationError as exc:
-            raise DeviceError(
-                f"simulation control 0x{OBJ_MASTER:04X}:1 = {int(lockstep)} failed: {exc}",
-                self.node_id,
-            ) from None
-        return True
+        return self._write(OBJ_MASTER, 1, int(lockstep), absent_ok=True)
 
     def reset_arm(self, q1_rad: float, q2_rad: float) -> None:
         """Put the arm at rest at joint angles (q1, q2) [rad]."""

@@ -49,9 +49,7 @@ class McapTrialFile:
             self.abort()
             raise
         except BaseException:  # Ctrl-C/SIGTERM mid-header: nothing was recorded, no file
-            self.abort()
-            with contextlib.suppress(OSError):
-                os.unlink(path)
+            self.discard()
             raise
 
     def _start(
@@ -106,3 +104,9 @@ class McapTrialFile:
         """Close the file as it is (readable in recover mode)."""
         with contextlib.suppress(OSError, ValueError):
             self._stream.close()
+
+    def discard(self) -> None:
+        """Close and remove the file: a recording interrupted before it started."""
+        self.abort()
+        with contextlib.suppress(OSError):
+            os.unlink(self.path)

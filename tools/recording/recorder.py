@@ -26,7 +26,6 @@ unfenced write index was not safe on weakly ordered CPUs.)
 from __future__ import annotations
 
 import atexit
-import contextlib
 import json
 import signal
 import sys
@@ -220,9 +219,7 @@ class McapRecorder:
         except BaseException:  # interrupted before the writer runs: no recording, no file
             self._state = RecorderState.CLOSED
             if self._file is not None:
-                self._file.abort()
-                with contextlib.suppress(OSError):
-                    Path(self.path).unlink()
+                self._file.discard()
             raise
         if opened is not None:
             opened.append(self)
